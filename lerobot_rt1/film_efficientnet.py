@@ -1,0 +1,141 @@
+"""FiLM-EfficientNet: RT-1's language-conditioned image encoder, built from torchvision's blocks.
+
+torchvision's EfficientNet ``features`` are ``[stem, stage 1..7, top 1x1 conv]``; each stage holds
+MBConv blocks (B3: 2, 3, 3, 5, 5, 6, 2 = 26 blocks). RT-1 puts a FiLM layer after **every** MBConv
+block, keeps the 1x1 top conv (384 -> 1536, BN, SiLU), then adds a bias-free 1x1 conv to the token
+width and one more FiLM (``film_efficientnet_encoder.py`` / ``pretrained_efficientnet_encoder.py``).
+
+The token-grid trap: Keras builds RT-1's B3 without a known input size, so its stride-2 "same"
+padding is always asymmetric (0 before / 1 after for 3x3 kernels, 1 / 2 for 5x5) and a 300x300
+frame ends as a 9x9 grid (81 tokens, the paper's 9 x 9 x 512). torchvision pads symmetrically and
+gives 10x10 at 300x300. ``padding="tf_same"`` (default) reproduces the Keras padding on every
+stride-2 conv, so 300x300 gives 9x9; ``padding="symmetric"`` keeps torchvision's (9x9 at 288x288).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+import torchvision
+from torch import Tensor, nn
+
+from lerobot_rt1.film import FiLM
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+PADDING_MODES = ("tf_same", "symmetric")
+
+
+class TFSamePadConv2d(nn.Conv2d):
+    """A stride-2 conv with Keras' size-agnostic "same" padding: ``k//2 - 1`` before, ``k//2`` after."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        kh, kw = self.kernel_size
+        x = F.pad(x, (kw // 2 - 1, kw // 2, kh // 2 - 1, kh // 2))
+        return super().forward(x)
+
+
+def _use_tf_same_padding(module: nn.Module) -> None:
+    """Swap every stride-2 conv in ``module`` for a TFSamePadConv2d sharing its weights."""
+    for name, child in module.named_children():
+        if isinstance(child, nn.Conv2d) and child.stride == (2, 2):
+            conv = TFSamePadConv2d(
+                child.in_channels,
+                child.out_channels,
+                child.kernel_size,
+                stride=child.stride,
+                padding=0,
+                groups=child.groups,
+                bias=child.bias is not None,
+                device=child.weight.device,
+            )
+            conv.weight = child.weight
+            conv.bias = child.bias
+            setattr(module, name, conv)
+        else:
+            _use_tf_same_padding(child)
+
+
+def build_efficientnet(name: str, weights: str | None) -> nn.Sequential:
+    """torchvision ``efficientnet_*`` features, optionally with ImageNet weights, with a clear error."""
+    if not name.startswith("efficientnet_b"):
+        raise ValueError(f"vision_backbone must be a torchvision EfficientNet (efficientnet_b0..b7), got {name!r}")
+    try:
+        builder = getattr(torchvision.models, name)
+    except AttributeError as e:
+        raise ValueError(f"torchvision has no backbone named {name!r}") from e
+    try:
+        return builder(weights=weights).features
+    except (OSError, RuntimeError, ValueError, KeyError) as e:
+        raise RuntimeError(
+            f"Could not load the backbone weights {weights!r} for {name!r} ({type(e).__name__}: {e}). "
+            "torchvision downloads them on first use into its hub cache (~/.cache/torch/hub/checkpoints). "
+            "Without network access, place the file there, or train from scratch with "
+            "`--policy.pretrained_backbone_weights=null`."
+        ) from e
+
+
+class FiLMEfficientNet(nn.Module):
+    """Images + instruction embedding -> a grid of conditioned tokens.
+
+    Args:
+        backbone: torchvision EfficientNet name (RT-1: ``efficientnet_b3``).
+        weights: torchvision weights enum name (e.g. ``EfficientNet_B3_Weights.IMAGENET1K_V1``) or None.
+        out_dim: D, channels of the output tokens (RT-1: 512).
+        context_dim: size of the instruction embedding (USE: 512).
+        image_size: (H, W) every frame is resized to before the backbone (RT-1: 300x300).
+        padding: ``"tf_same"`` or ``"symmetric"`` (see the module docstring).
+        use_film: if False, no FiLM layers are built and the context is ignored.
+    """
+
+    def __init__(
+        self,
+        backbone: str = "efficientnet_b3",
+        weights: str | None = None,
+        out_dim: int = 512,
+        context_dim: int = 512,
+        image_size: tuple[int, int] = (300, 300),
+        padding: str = "tf_same",
+        use_film: bool = True,
+    ):
+        super().__init__()
+        if padding not in PADDING_MODES:
+            raise ValueError(f"Unknown backbone padding {padding!r}; expected one of {PADDING_MODES}.")
+        features = build_efficientnet(backbone, weights)
+        if padding == "tf_same":
+            _use_tf_same_padding(features)
+        self.image_size = tuple(image_size)
+        self.use_film = use_film
+        self.stem = features[0]
+        self.blocks = nn.ModuleList(block for stage in features[1:-1] for block in stage)
+        self.top = features[-1]
+        self.proj = nn.Conv2d(self.top.out_channels, out_dim, kernel_size=1, bias=False)
+        if use_film:
+            self.films = nn.ModuleList(FiLM(context_dim, block.out_channels) for block in self.blocks)
+            self.proj_film = FiLM(context_dim, out_dim)
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, images: Tensor, context: Tensor | None) -> Tensor:
+        """images: (B, 3, H, W) float in [0, 1], any size; context: (B, context_dim) -> (B, D, h, w)."""
+        if images.shape[-2:] != self.image_size:
+            images = F.interpolate(images, size=self.image_size, mode="bilinear", align_corners=False)
+        x = self.stem((images - self.mean) / self.std)
+        if self.use_film:
+            for block, film in zip(self.blocks, self.films, strict=True):
+                x = film(block(x), context)
+            return self.proj_film(self.proj(self.top(x)), context)
+        for block in self.blocks:
+            x = block(x)
+        return self.proj(self.top(x))
+
+
+def token_grid(image_size: tuple[int, int], padding: str) -> tuple[int, int]:
+    """(h, w) of the output grid: EfficientNet halves the size five times (stem + 4 stride-2 stages),
+    rounding down with ``tf_same`` padding and up with ``symmetric`` padding (300 -> 9 or 10)."""
+    def shrink(size: int) -> int:
+        for _ in range(5):
+            size = size // 2 if padding == "tf_same" else -(-size // 2)
+        return size
+
+    return shrink(image_size[0]), shrink(image_size[1])

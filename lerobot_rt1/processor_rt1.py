@@ -1,0 +1,250 @@
+"""RT-1's processor pipelines: what happens to a batch before and after the model.
+
+Pre:  rename -> add batch dim -> device -> normalize (actions to [-1, 1]) -> embed the instruction
+      (USE of ``task``) -> bin the actions (writes ``action.tokens`` next to the float action).
+Post: un-bin (tokens -> normalized float actions) -> unnormalize -> CPU.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from lerobot.configs.types import FeatureType, PipelineFeatureType, PolicyFeature
+from lerobot.processor import (
+    AddBatchDimensionProcessorStep,
+    DeviceProcessorStep,
+    NormalizerProcessorStep,
+    PolicyAction,
+    PolicyActionProcessorStep,
+    PolicyProcessorPipeline,
+    ProcessorStep,
+    ProcessorStepRegistry,
+    RenameObservationsProcessorStep,
+    UnnormalizerProcessorStep,
+)
+from lerobot.processor.factory import make_policy_processor_pipelines
+from lerobot.processor.pipeline import EnvTransition, TransitionKey
+from lerobot.utils.constants import ACTION, ACTION_TOKENS
+
+from lerobot_rt1.action_tokenizer import ActionTokenizer
+from lerobot_rt1.configuration_rt1 import RT1Config
+from lerobot_rt1.instruction_embedding import EMBEDDING_DIM, shared_embedder
+from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION
+
+NUM_CLIPPED = "action.num_clipped"
+
+# Normalization statistics that make every LeRobot mode the identity on a dimension.
+_IDENTITY_STATS = {"min": -1.0, "max": 1.0, "mean": 0.0, "std": 1.0}
+_IDENTITY_STATS.update({f"q{q:02d}": -1.0 for q in (1, 10)})
+_IDENTITY_STATS.update({f"q{q:02d}": 1.0 for q in (90, 99)})
+
+
+def _batch_size(observation: dict[str, Any]) -> int | None:
+    for value in observation.values():
+        if isinstance(value, torch.Tensor) and value.dim() > 0:
+            return value.shape[0]
+    return None
+
+
+def _device(observation: dict[str, Any]) -> torch.device:
+    for value in observation.values():
+        if isinstance(value, torch.Tensor):
+            return value.device
+    return torch.device("cpu")
+
+
+@ProcessorStepRegistry.register(name="rt1_instruction_embedding")
+@dataclass
+class RT1InstructionEmbeddingStep(ProcessorStep):
+    """Embeds the ``task`` strings with the Universal Sentence Encoder into ``observation.language.embedding``
+    (B, 512). A missing ``task`` embeds the empty string, as LeRobot envs without language (PushT) do."""
+
+    task_key: str = "task"
+
+    def __call__(self, transition: EnvTransition) -> EnvTransition:
+        observation = dict(transition.get(TransitionKey.OBSERVATION) or {})
+        complementary = transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
+        batch_size = _batch_size(observation)
+        task = complementary.get(self.task_key)
+        if task is None:
+            texts = [""] * (batch_size or 1)
+        elif isinstance(task, str):
+            texts = [task] * (batch_size or 1)
+        elif isinstance(task, (list, tuple)):
+            texts = list(task)
+        else:
+            raise TypeError(
+                f"`{self.task_key}` must be a str or a list of str (one per batch item), got "
+                f"{type(task).__name__}: {task!r}"
+            )
+        if batch_size is not None and len(texts) != batch_size:
+            raise ValueError(f"`{self.task_key}` has {len(texts)} strings for a batch of {batch_size}.")
+        observation[OBS_INSTRUCTION] = shared_embedder()(texts).to(_device(observation))
+        new_transition = dict(transition)
+        new_transition[TransitionKey.OBSERVATION] = observation
+        return new_transition
+
+    def get_config(self) -> dict[str, Any]:
+        return {"task_key": self.task_key}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        features[PipelineFeatureType.OBSERVATION][OBS_INSTRUCTION] = PolicyFeature(
+            type=FeatureType.LANGUAGE, shape=(EMBEDDING_DIM,)
+        )
+        return features
+
+
+@dataclass
+class _TokenizerConfig:
+    """Fields shared by the tokenizer and detokenizer steps (their saved JSON config)."""
+
+    action_dim: int = 0
+    num_bins: int = 256
+    discrete_action_dims: list[int] = field(default_factory=list)
+    discrete_action_classes: list[int] = field(default_factory=list)
+    binning: str = "uniform"
+
+    def __post_init__(self):
+        self._tokenizer = ActionTokenizer(
+            self.action_dim,
+            self.num_bins,
+            dict(zip(self.discrete_action_dims, self.discrete_action_classes, strict=True)),
+            self.binning,
+        )
+
+    def get_config(self) -> dict[str, Any]:
+        return {
+            "action_dim": self.action_dim,
+            "num_bins": self.num_bins,
+            "discrete_action_dims": list(self.discrete_action_dims),
+            "discrete_action_classes": list(self.discrete_action_classes),
+            "binning": self.binning,
+        }
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features
+
+
+@ProcessorStepRegistry.register(name="rt1_action_tokenizer")
+@dataclass
+class RT1ActionTokenizerStep(_TokenizerConfig, ProcessorStep):
+    """Normalized ``action`` (..., A) -> ``action.tokens`` (..., A) int64; a no-op without an action
+    (inference). Also writes ``action.num_clipped``: continuous values outside [-1, 1], clipped into
+    the end bins."""
+
+    def __call__(self, transition: EnvTransition) -> EnvTransition:
+        action = transition.get(TransitionKey.ACTION)
+        if action is None:
+            return transition
+        if not isinstance(action, torch.Tensor):
+            raise TypeError(f"`{ACTION}` must be a tensor, got {type(action).__name__}.")
+        complementary = dict(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
+        if not bool(torch.isfinite(action).all()):
+            raise ValueError(f"Non-finite values (NaN/inf) in `{ACTION}` {_locate_bad_rows(action, complementary)}.")
+        complementary[ACTION_TOKENS] = self._tokenizer.tokenize(action)
+        complementary[NUM_CLIPPED] = self._tokenizer.count_out_of_range(action)
+        new_transition = dict(transition)
+        new_transition[TransitionKey.COMPLEMENTARY_DATA] = complementary
+        return new_transition
+
+
+def _locate_bad_rows(action: torch.Tensor, complementary: dict[str, Any]) -> str:
+    """Where the non-finite actions are, by dataset episode and frame index if the batch has them."""
+    bad = ~torch.isfinite(action.reshape(action.shape[0], -1)).all(dim=1) if action.dim() > 1 else None
+    if bad is None:
+        return "(unbatched)"
+    rows = bad.nonzero().flatten().tolist()
+    where = []
+    for row in rows[:5]:
+        parts = [f"batch item {row}"]
+        for key in ("episode_index", "index", "frame_index"):
+            value = complementary.get(key)
+            if isinstance(value, torch.Tensor) and value.dim() > 0 and value.shape[0] == action.shape[0]:
+                parts.append(f"{key}={int(value[row])}")
+        where.append(" ".join(parts))
+    return "at " + "; ".join(where) + (" ..." if len(rows) > 5 else "")
+
+
+@ProcessorStepRegistry.register(name="rt1_action_detokenizer")
+@dataclass
+class RT1ActionDetokenizerStep(_TokenizerConfig, PolicyActionProcessorStep):
+    """Action tokens (..., A) -> float32 normalized actions (bin values; class index for discrete dims)."""
+
+    def action(self, action: PolicyAction) -> PolicyAction:
+        if action.is_floating_point():
+            raise TypeError(
+                f"RT-1's postprocessor expects integer action tokens from the policy, got {action.dtype}."
+            )
+        return self._tokenizer.detokenize(action)
+
+
+def _with_identity_stats(stats: dict | None, dims: list[int]) -> dict | None:
+    """A copy of ``stats`` whose action statistics are the identity on ``dims`` (discrete dims keep
+    their class index through the normalizer and unnormalizer)."""
+    if stats is None or not dims or ACTION not in stats:
+        return stats
+    stats = copy.copy(stats)
+    action_stats = {}
+    for name, value in stats[ACTION].items():
+        array = np.array(value.cpu() if isinstance(value, torch.Tensor) else value, dtype=np.float64, copy=True)
+        if name in _IDENTITY_STATS and array.ndim == 1:
+            array[dims] = _IDENTITY_STATS[name]
+        action_stats[name] = array
+    stats[ACTION] = action_stats
+    return stats
+
+
+def make_rt1_pre_post_processors(
+    config: RT1Config,
+    dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
+) -> tuple[
+    PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+    PolicyProcessorPipeline[PolicyAction, PolicyAction],
+]:
+    """The RT-1 preprocessor (``policy_preprocessor``) and postprocessor (``policy_postprocessor``)."""
+    stats = _with_identity_stats(dataset_stats, list(config.discrete_action_dims))
+    input_features = {k: v for k, v in config.input_features.items() if k != config.instruction_key}
+    tokenizer_config = {
+        "action_dim": config.action_dim,
+        "num_bins": config.num_bins,
+        "discrete_action_dims": list(config.discrete_action_dims),
+        "discrete_action_classes": list(config.discrete_action_classes),
+        "binning": config.action_binning,
+    }
+    input_steps: list[ProcessorStep] = [
+        RenameObservationsProcessorStep(rename_map={}),
+        AddBatchDimensionProcessorStep(),
+        DeviceProcessorStep(device=config.device),
+        NormalizerProcessorStep(
+            features={**input_features, **config.output_features},
+            norm_map=config.normalization_mapping,
+            stats=stats,
+        ),
+    ]
+    if config.instruction_key is None:
+        input_steps.append(RT1InstructionEmbeddingStep())
+    input_steps.append(RT1ActionTokenizerStep(**tokenizer_config))
+    output_steps: list[ProcessorStep] = [
+        RT1ActionDetokenizerStep(**tokenizer_config),
+        UnnormalizerProcessorStep(
+            features=config.output_features, norm_map=config.normalization_mapping, stats=stats
+        ),
+        DeviceProcessorStep(device="cpu"),
+    ]
+    return make_policy_processor_pipelines(input_steps, output_steps)
+
+
+__all__ = [
+    "RT1ActionDetokenizerStep",
+    "RT1ActionTokenizerStep",
+    "RT1InstructionEmbeddingStep",
+    "make_rt1_pre_post_processors",
+]
