@@ -71,13 +71,12 @@ class ActionTokenizer:
     def tokenize(self, action: Tensor) -> Tensor:
         """(..., A) float, continuous dims in [-1, 1] (clipped if outside) -> (..., A) int64 tokens."""
         self._check_shape(action)
-        x = action.float().clamp(-1.0, 1.0)
-        unit = (x + 1.0) / 2.0
+        unit = (action.double().clamp(-1.0, 1.0) + 1.0) / 2.0
         if self.binning == "uniform":
             tokens = torch.floor(unit * self.num_bins).clamp_(max=self.num_bins - 1)
         else:
-            # A small epsilon keeps exact bin edges (e.g. decoded tokens) from falling one bin low.
-            tokens = torch.floor(unit * (self.num_bins - 1) + 1e-4)
+            # Decoded tokens sit exactly on bin edges; 2e-5 of a bin absorbs their float32 rounding.
+            tokens = torch.floor(unit * (self.num_bins - 1) + 2e-5)
         tokens = tokens.long()
         for dim, n_classes in self.discrete_dims.items():
             tokens[..., dim] = self._class_index(action[..., dim], dim, n_classes)

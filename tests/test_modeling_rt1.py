@@ -1,0 +1,147 @@
+import pytest
+import torch
+from helpers import tiny_config
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from lerobot_rt1 import RT1Config, RT1Policy
+from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION
+
+CAM = "observation.images.cam"
+
+
+def window_batch(b=2, t=6, a=3, hw=(48, 64), cams=(CAM,), seed=0):
+    g = torch.Generator().manual_seed(seed)
+    batch = {cam: torch.rand(b, t, 3, *hw, generator=g) for cam in cams}
+    batch[OBS_INSTRUCTION] = torch.randn(b, 512, generator=g)
+    batch["action.tokens"] = torch.randint(0, 256, (b, t, a), generator=g)
+    batch["action_is_pad"] = torch.zeros(b, t, dtype=torch.bool)
+    return batch
+
+
+def trained_like(policy):
+    """Perturb the zero-initialised FiLM layers so instruction conditioning is active."""
+    with torch.no_grad():
+        for film in [*policy.model.vision.films, policy.model.vision.proj_film]:
+            film.mult.weight.normal_(std=0.02)
+            film.add.weight.normal_(std=0.02)
+    return policy.eval()
+
+
+def logits(policy, batch):
+    with torch.no_grad():
+        images = [batch[k] for k in policy.config.image_features]
+        return policy.model(images, batch[OBS_INSTRUCTION], action_tokens=batch["action.tokens"])
+
+
+def test_changing_a_later_frame_leaves_earlier_steps_unchanged():
+    policy = trained_like(RT1Policy(tiny_config()))
+    batch = window_batch()
+    before = logits(policy, batch)
+    batch[CAM][:, 4] = torch.rand_like(batch[CAM][:, 4])
+    after = logits(policy, batch)
+    torch.testing.assert_close(after[:, :4], before[:, :4])
+    assert not torch.allclose(after[:, 4:], before[:, 4:])
+
+
+def test_action_token_inputs_change_nothing():
+    policy = trained_like(RT1Policy(tiny_config()))
+    batch = window_batch()
+    before = logits(policy, batch)
+    batch["action.tokens"] = torch.randint(0, 256, batch["action.tokens"].shape)
+    torch.testing.assert_close(logits(policy, batch), before, rtol=0, atol=0)
+
+
+def test_autoregressive_ablation_uses_previous_action_tokens():
+    policy = trained_like(RT1Policy(tiny_config(autoregressive=True)))
+    batch = window_batch()
+    before = logits(policy, batch)
+    batch["action.tokens"][:, -1, 1] = (batch["action.tokens"][:, -1, 1] + 7) % 256
+    after = logits(policy, batch)
+    torch.testing.assert_close(after[:, :, :2], before[:, :, :2])  # dims 0, 1 of the last step
+    assert not torch.allclose(after[:, -1, 2:], before[:, -1, 2:])  # dims after the changed token
+
+
+def test_default_config_is_rt1_size_and_runs_full_size_forward():
+    config = RT1Config(pretrained_backbone_weights=None, device="cpu")
+    config.input_features = {CAM: PolicyFeature(FeatureType.VISUAL, (3, 256, 320))}
+    config.output_features = {"action": PolicyFeature(FeatureType.ACTION, (11,))}
+    policy = RT1Policy(config).eval()
+    count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
+    total = count(policy)
+    print(f"RT-1 parameters: total {total / 1e6:.2f} M, image tokenizer "
+          f"{(count(policy.model.vision) + count(policy.model.token_learner)) / 1e6:.2f} M, "
+          f"transformer {count(policy.model.transformer) / 1e6:.2f} M")
+    assert 34e6 < total < 36e6  # RT-1: 35 M = 16 M tokenizer + 19 M transformer
+    assert 15e6 < count(policy.model.vision) + count(policy.model.token_learner) < 16.5e6
+    assert 18.5e6 < count(policy.model.transformer) < 20e6
+    assert policy.model.transformer.position.num_embeddings == 6 * (8 + 11) == 114
+    with torch.no_grad():
+        out = policy.model([torch.rand(1, 6, 3, 256, 320)], torch.randn(1, 512))
+    assert out.shape == (1, 6, 11, 256) and torch.isfinite(out).all()
+
+
+@pytest.mark.parametrize("kw", [{}, {"autoregressive": True}, {"use_state": True}])
+def test_select_action_matches_recomputing_the_window(kw):
+    config = tiny_config(state_dim=2 if kw.get("use_state") else None, **kw)
+    policy = trained_like(RT1Policy(config))
+    g = torch.Generator().manual_seed(1)
+    frames = torch.rand(10, 2, 3, 48, 64, generator=g)
+    states = torch.randn(10, 2, 2, generator=g)
+    instruction = torch.randn(2, 512, generator=g)
+    policy.reset()
+    for step in range(10):
+        obs = {CAM: frames[step], OBS_INSTRUCTION: instruction, "observation.state": states[step]}
+        streamed_logits_tokens = policy.select_action(obs)
+        # The same step from the full 6-frame window, the first frame repeated as the dataset pads.
+        idx = [max(0, i) for i in range(step - 5, step + 1)]
+        window = {CAM: frames[idx].transpose(0, 1), OBS_INSTRUCTION: instruction,
+                  "observation.state": states[idx].transpose(0, 1)}
+        if kw.get("autoregressive"):
+            assert streamed_logits_tokens.shape == (2, 3) and streamed_logits_tokens.dtype == torch.long
+            continue  # its past actions are its own predictions: no window to recompute from
+        ref = policy.predict_action_chunk(window)[:, 0]
+        assert torch.equal(streamed_logits_tokens, ref), f"step {step}"
+    if not kw.get("autoregressive"):
+        # The streamed token history equals the encoder run on the whole window.
+        with torch.no_grad():
+            full = policy.model.encode_frames([window[CAM]], instruction, window["observation.state"])
+        torch.testing.assert_close(policy._frame_tokens, full)
+
+
+def test_loss_is_masked_by_action_is_pad():
+    policy = RT1Policy(tiny_config()).train()
+    torch.manual_seed(0)
+    batch = window_batch()
+    batch["action_is_pad"][:, :3] = True
+    loss, info = policy.forward(batch)
+    assert set(info) >= {"ce", "token_acc"} and all(isinstance(v, float) for v in info.values())
+    loss.backward()
+    # Targets of padded steps do not enter the loss.
+    policy.eval()
+    l1, _ = policy.forward(batch)
+    batch["action.tokens"][:, :3] = (batch["action.tokens"][:, :3] + 11) % 256
+    l2, _ = policy.forward(batch)
+    torch.testing.assert_close(l1, l2)
+    per_sample, _ = policy.forward(batch, reduction="none")
+    assert per_sample.shape == (2,)
+    torch.testing.assert_close(per_sample.mean(), l2)
+
+
+def test_every_parameter_gets_a_gradient():
+    # No unused parameters: DDP-safe, and no dead action-token embedding in the default model.
+    for kw in ({}, {"autoregressive": True}, {"use_state": True}):
+        policy = RT1Policy(tiny_config(state_dim=2, **kw)).train()
+        batch = window_batch()
+        batch["observation.state"] = torch.randn(2, 6, 2)
+        loss, _ = policy.forward(batch)
+        loss.backward()
+        unused = [n for n, p in policy.named_parameters() if p.grad is None]
+        assert not unused, unused
+
+
+def test_two_cameras_each_tokenized_separately():
+    cams = (CAM, "observation.images.wrist")
+    policy = RT1Policy(tiny_config(cameras=cams)).eval()
+    assert policy.config.tokens_per_frame == 2 * 4
+    batch = window_batch(cams=cams)
+    assert logits(policy, batch).shape == (2, 6, 3, 256)
