@@ -91,3 +91,38 @@ def make_dataset(
         dataset.save_episode()
     dataset.finalize()
     return dataset
+
+
+def lerobot_cli(name: str, *args: str, cwd: Path | None = None, timeout: int = 600) -> str:
+    """Run a LeRobot console script (``lerobot-train``, ``lerobot-eval``) in a subprocess, offline."""
+    import os
+    import subprocess
+    import sys
+
+    exe = Path(sys.executable).parent / name
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", "TOKENIZERS_PARALLELISM": "false"}
+    proc = subprocess.run(
+        [str(exe), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+    )
+    out = proc.stdout + proc.stderr
+    if proc.returncode != 0:
+        raise AssertionError(f"{name} {' '.join(args)} failed ({proc.returncode}):\n{out[-6000:]}")
+    return out
+
+
+def train_args(dataset_root: Path, output_dir: Path, steps: int = 4, save_freq: int | None = None, batch_size: int = 4):
+    return [
+        "--policy.type=rt1",
+        f"--dataset.repo_id=local/{dataset_root.name}",
+        f"--dataset.root={dataset_root}",
+        "--dataset.video_backend=pyav",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        *TINY_CLI,
+        f"--steps={steps}",
+        f"--batch_size={batch_size}",
+        "--num_workers=0",
+        f"--save_freq={save_freq or steps}",
+        "--log_freq=1",
+        f"--output_dir={output_dir}",
+    ]

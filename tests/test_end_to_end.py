@@ -1,0 +1,179 @@
+"""End to end through LeRobot's own command lines and loaders, offline, on datasets built here."""
+
+import json
+import re
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from helpers import TASKS, lerobot_cli, make_dataset, train_args
+
+from lerobot_rt1 import RT1Policy
+
+pytestmark = pytest.mark.slow
+EXAMPLES = Path(__file__).parents[1] / "examples"
+
+
+def losses(log: str) -> list[float]:
+    return [float(x) for x in re.findall(r"step:\S+ .*?loss:([0-9.]+)", log)]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A 4-step run on an image dataset with state and language, checkpoints at steps 2 and 4."""
+    root = tmp_path_factory.mktemp("e2e")
+    make_dataset(root / "ds", n_episodes=3, episode_length=8)
+    log = lerobot_cli("lerobot-train", *train_args(root / "ds", root / "run", steps=4, save_freq=2))
+    return root, log
+
+
+def test_train_writes_lerobot_checkpoints(trained):
+    root, log = trained
+    assert len(losses(log)) == 4 and all(l > 0 for l in losses(log))
+    model_dir = root / "run/checkpoints/000004/pretrained_model"
+    for name in ("config.json", "model.safetensors", "train_config.json", "policy_preprocessor.json",
+                 "policy_postprocessor.json", "policy_preprocessor_step_3_normalizer_processor.safetensors",
+                 "policy_postprocessor_step_1_unnormalizer_processor.safetensors"):
+        assert (model_dir / name).is_file(), name
+    assert (root / "run/checkpoints/000002/training_state").is_dir()
+    config = json.loads((model_dir / "config.json").read_text())
+    assert config["type"] == "rt1" and config["n_obs_steps"] == 6
+
+
+def test_resume_continues_the_run(trained):
+    root, _ = trained
+    run = root / "resume_run"
+    shutil.copytree(root / "run", run, symlinks=True)
+    shutil.rmtree(run / "checkpoints/000004")  # as if the run had stopped after step 2
+    (run / "checkpoints/last").unlink()
+    (run / "checkpoints/last").symlink_to("000002")
+    config = run / "checkpoints/000002/pretrained_model/train_config.json"
+    cfg = json.loads(config.read_text())
+    cfg["output_dir"] = str(run)
+    config.write_text(json.dumps(cfg))
+    log = lerobot_cli("lerobot-train", f"--config_path={config}", "--resume=true", "--steps=5")
+    steps = re.findall(r"step:(\d+) smpl", log)
+    assert steps == ["3", "4", "5"], steps  # continues at step 3, not from scratch
+    assert (run / "checkpoints/000005/pretrained_model/model.safetensors").is_file()
+
+
+def test_finetune_from_policy_path(trained):
+    root, _ = trained
+    args = [a for a in train_args(root / "ds", root / "finetune", steps=2) if not a.startswith("--policy.type")]
+    args = [a for a in args if not a.startswith(("--policy.vision", "--policy.pretrained", "--policy.image",
+                                                 "--policy.num_", "--policy.dim", "--policy.head"))]
+    log = lerobot_cli("lerobot-train", f"--policy.path={root / 'run/checkpoints/000004/pretrained_model'}", *args)
+    assert len(losses(log)) == 2
+    assert (root / "finetune/checkpoints/000002/pretrained_model/model.safetensors").is_file()
+
+
+def observation(batch_size=2):
+    torch.manual_seed(0)
+    return {
+        "observation.images.cam": torch.rand(batch_size, 3, 48, 64),
+        "observation.state": torch.randn(batch_size, 2),
+        "task": [TASKS[0]] * batch_size,
+    }
+
+
+def rollout(policy, pre, post, steps=3):
+    policy.reset()
+    return torch.stack([post(policy.select_action(pre(observation()))) for _ in range(steps)])
+
+
+def hub_cache_layout(model_dir: Path, cache: Path, repo_id: str) -> None:
+    """The on-disk layout huggingface_hub uses for a downloaded model snapshot."""
+    repo = cache / f"models--{repo_id.replace('/', '--')}"
+    commit = "0123456789abcdef0123456789abcdef01234567"
+    (repo / "refs").mkdir(parents=True)
+    (repo / "refs/main").write_text(commit)
+    shutil.copytree(model_dir, repo / "snapshots" / commit)
+
+
+def test_reload_from_directory_and_hub_cache_gives_identical_actions(trained, tmp_path, monkeypatch):
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import make_pre_post_processors
+
+    root, _ = trained
+    model_dir = root / "run/checkpoints/000004/pretrained_model"
+    policy = RT1Policy.from_pretrained(model_dir)
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(model_dir))
+    reference = rollout(policy, pre, post)
+    assert reference.shape == (3, 2, 3) and reference.dtype == torch.float32
+
+    # Same weights as written by training.
+    from safetensors.torch import load_file
+    saved = load_file(model_dir / "model.safetensors")
+    assert all(torch.equal(saved[k], v) for k, v in policy.state_dict().items())
+
+    cache = tmp_path / "hub"
+    hub_cache_layout(model_dir, cache, "someone/rt1-tiny")
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    monkeypatch.setattr("huggingface_hub.constants.HF_HUB_CACHE", str(cache))
+    monkeypatch.setattr("huggingface_hub.constants.HF_HUB_OFFLINE", True)
+    hub_policy = RT1Policy.from_pretrained("someone/rt1-tiny", cache_dir=cache)
+    cfg = PreTrainedConfig.from_pretrained("someone/rt1-tiny", cache_dir=cache)
+    hub_pre, hub_post = make_pre_post_processors(cfg, pretrained_path="someone/rt1-tiny")
+    assert torch.equal(rollout(hub_policy, hub_pre, hub_post), reference)
+
+
+def test_video_two_cameras_no_state_other_action_dim(tmp_path):
+    cams = ("observation.images.front", "observation.images.wrist")
+    make_dataset(tmp_path / "vid", cameras=cams, state_dim=None, action_dim=5, video=True, n_episodes=2)
+    log = lerobot_cli("lerobot-train", *train_args(tmp_path / "vid", tmp_path / "run", steps=2))
+    assert len(losses(log)) == 2
+    config = json.loads((tmp_path / "run/checkpoints/000002/pretrained_model/config.json").read_text())
+    assert sorted(config["input_features"]) == sorted(cams) and config["output_features"]["action"]["shape"] == [5]
+
+
+def test_with_state_token(tmp_path):
+    make_dataset(tmp_path / "st", n_episodes=2)
+    log = lerobot_cli("lerobot-train", *train_args(tmp_path / "st", tmp_path / "run", steps=2), "--policy.use_state=true")
+    assert len(losses(log)) == 2
+
+
+def eval_info(output_dir: Path) -> dict:
+    info = json.loads((output_dir / "eval_info.json").read_text())
+    videos = list(output_dir.glob("videos/**/*.mp4"))
+    assert videos, "lerobot-eval wrote no video"
+    return info
+
+
+def test_pusht_record_train_eval(tmp_path):
+    sys.path.insert(0, str(EXAMPLES))
+    from record_pusht_demos import record
+
+    record(tmp_path / "pusht", episodes=3, max_steps=15, seed=0)
+    lerobot_cli("lerobot-train", *train_args(tmp_path / "pusht", tmp_path / "run", steps=2))
+    lerobot_cli(
+        "lerobot-eval", f"--policy.path={tmp_path / 'run/checkpoints/000002/pretrained_model'}",
+        "--policy.device=cpu", "--env.type=pusht", "--env.episode_length=8", "--eval.n_episodes=1",
+        "--eval.batch_size=1", f"--output_dir={tmp_path / 'eval'}",
+    )
+    assert eval_info(tmp_path / "eval")["overall"]["n_episodes"] == 1
+
+
+def test_aloha_eval(tmp_path):
+    make_dataset(tmp_path / "aloha", cameras=("observation.images.top",), image_hw=(480, 640), action_dim=14,
+                 state_dim=14, n_episodes=2, episode_length=6)
+    lerobot_cli("lerobot-train", *train_args(tmp_path / "aloha", tmp_path / "run", steps=1, batch_size=2))
+    lerobot_cli(
+        "lerobot-eval", f"--policy.path={tmp_path / 'run/checkpoints/000001/pretrained_model'}",
+        "--policy.device=cpu", "--env.type=aloha", "--env.episode_length=3", "--eval.n_episodes=1",
+        "--eval.batch_size=1", f"--output_dir={tmp_path / 'eval'}",
+    )
+    assert eval_info(tmp_path / "eval")["overall"]["n_episodes"] == 1
+
+
+def test_metaworld_eval_with_language(tmp_path):
+    make_dataset(tmp_path / "mw", cameras=("observation.image",), image_hw=(64, 64), action_dim=4, state_dim=4,
+                 n_episodes=2, episode_length=6)
+    lerobot_cli("lerobot-train", *train_args(tmp_path / "mw", tmp_path / "run", steps=1, batch_size=2))
+    lerobot_cli(
+        "lerobot-eval", f"--policy.path={tmp_path / 'run/checkpoints/000001/pretrained_model'}",
+        "--policy.device=cpu", "--env.type=metaworld", "--env.task=reach-v3", "--env.episode_length=3",
+        "--eval.n_episodes=1", "--eval.batch_size=1", f"--output_dir={tmp_path / 'eval'}",
+    )
+    assert eval_info(tmp_path / "eval")["overall"]["n_episodes"] == 1
