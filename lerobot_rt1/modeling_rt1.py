@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import json
 import logging
 import os
 from collections.abc import Iterator
@@ -148,6 +149,27 @@ class RT1(nn.Module):
         return self.decode(self.encode_frames(images, instruction, state), action_tokens, pad)
 
 
+def _check_checkpoint_features(config: RT1Config, saved_config_file: Path) -> None:
+    """The action size and cameras asked for (e.g. by an env at ``lerobot-eval``) must be the
+    checkpoint's own: fail before the first step, naming both."""
+    if not saved_config_file.is_file():
+        return
+    saved = json.loads(saved_config_file.read_text())
+    saved_action = (saved.get("output_features") or {}).get(ACTION, {}).get("shape")
+    if saved_action is not None and list(saved_action) != [config.action_dim]:
+        raise ValueError(
+            f"The checkpoint {saved_config_file.parent} was trained for a {saved_action[0]}-d `{ACTION}`, but "
+            f"this policy is configured (e.g. from the env's features) for a {config.action_dim}-d action. "
+            "Evaluate it in an env with the same action space."
+        )
+    saved_cameras = sorted(k for k, v in (saved.get("input_features") or {}).items() if v.get("type") == "VISUAL")
+    if saved_cameras and saved_cameras != sorted(config.image_features):
+        raise ValueError(
+            f"The checkpoint {saved_config_file.parent} was trained with cameras {saved_cameras}, but this "
+            f"policy is configured with {sorted(config.image_features)}."
+        )
+
+
 class RT1Policy(PreTrainedPolicy):
     """RT-1 as a LeRobot policy.
 
@@ -197,6 +219,8 @@ class RT1Policy(PreTrainedPolicy):
         return instruction[:, -1] if instruction.dim() == 3 else instruction
 
     def _images(self, batch: dict[str, Tensor], time_axis: bool) -> list[Tensor]:
+        """Camera tensors as float (B, T, 3, H, W) in [0, 1]. uint8 frames are scaled by 1/255 and
+        channel-last frames (..., H, W, 3) are permuted; anything else that is not RGB is an error."""
         images = []
         for key in self.config.image_features:
             if key not in batch:
@@ -209,14 +233,52 @@ class RT1Policy(PreTrainedPolicy):
             if image.dim() != expected:
                 layout = "(B, T, 3, H, W)" if time_axis else "(B, 3, H, W)"
                 raise ValueError(f"Camera `{key}` must be {layout}, got shape {tuple(image.shape)}.")
+            if image.shape[-3] != 3 and image.shape[-1] == 3:
+                image = image.movedim(-1, -3)
+            if image.shape[-3] != 3:
+                raise ValueError(f"Camera `{key}` must have 3 (RGB) channels, got shape {tuple(image.shape)}.")
+            if image.dtype == torch.uint8:
+                image = image.float() / 255.0
+            elif not image.is_floating_point():
+                raise TypeError(f"Camera `{key}` must be float in [0, 1] or uint8, got {image.dtype}.")
             images.append(image if time_axis else image.unsqueeze(1))
         return images
 
     def _state(self, batch: dict[str, Tensor], time_axis: bool) -> Tensor | None:
         if not self.config.use_state:
             return None
+        if OBS_STATE not in batch:
+            raise KeyError(f"`{OBS_STATE}` is missing from the batch (the policy was trained with use_state=True).")
         state = batch[OBS_STATE]
         return state if time_axis else state.unsqueeze(1)
+
+    def _pad_history(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """Windows shorter than ``n_obs_steps`` (an episode's first steps) are front-padded by repeating
+        their first frame and flagged in ``action_is_pad``, exactly as LeRobot's dataset pads them."""
+        first = batch[next(iter(self.config.image_features))]
+        t, window = first.shape[1], self.config.n_obs_steps
+        if t == window:
+            return batch
+        if t > window:
+            raise ValueError(f"Got a window of {t} frames; this policy was built for n_obs_steps={window}.")
+        index = torch.clamp(torch.arange(window, device=first.device) - (window - t), min=0)
+        padded = dict(batch)
+        keys = [*self.config.image_features, ACTION_TOKENS] + ([OBS_STATE] if self.config.use_state else [])
+        for key in keys:
+            if key in batch:
+                padded[key] = batch[key].index_select(1, index)
+        pad = batch.get(f"{ACTION}_is_pad")
+        pad = torch.zeros(first.shape[0], t, dtype=torch.bool, device=first.device) if pad is None else pad.bool()
+        padded[f"{ACTION}_is_pad"] = torch.cat(
+            [torch.ones(first.shape[0], window - t, dtype=torch.bool, device=first.device), pad], dim=1
+        )
+        return padded
+
+    @staticmethod
+    def _check_finite(tensors: list[Tensor | None], names: list[str]) -> None:
+        for tensor, name in zip(tensors, names, strict=True):
+            if tensor is not None and not bool(torch.isfinite(tensor).all()):
+                raise ValueError(f"Non-finite values (NaN/inf) in the observation `{name}`.")
 
     # ---- training ------------------------------------------------------------------------------
 
@@ -227,6 +289,7 @@ class RT1Policy(PreTrainedPolicy):
                 f"`{ACTION_TOKENS}` missing from the training batch: the RT-1 preprocessor's action "
                 "tokenizer writes it from `action`."
             )
+        batch = self._pad_history(batch)
         targets = batch[ACTION_TOKENS]  # (B, T, A)
         b, t, a = targets.shape
         pad = batch.get(f"{ACTION}_is_pad")
@@ -266,6 +329,7 @@ class RT1Policy(PreTrainedPolicy):
         """
         first_camera = batch[next(iter(self.config.image_features))] if self.config.image_features else None
         if first_camera is not None and first_camera.dim() == 5:
+            batch = self._pad_history(batch)
             logits = self.model(
                 self._images(batch, time_axis=True), self._instruction(batch), self._state(batch, True)
             )
@@ -278,9 +342,9 @@ class RT1Policy(PreTrainedPolicy):
         return self._step(batch)
 
     def _step(self, batch: dict[str, Tensor]) -> Tensor:
-        new = self.model.encode_frames(
-            self._images(batch, time_axis=False), self._instruction(batch), self._state(batch, False)
-        )  # (B, 1, N, D)
+        images, instruction, state = self._images(batch, False), self._instruction(batch), self._state(batch, False)
+        self._check_finite([*images, instruction, state], [*self.config.image_features, "instruction", OBS_STATE])
+        new = self.model.encode_frames(images, instruction, state)  # (B, 1, N, D)
         history = self.config.n_obs_steps
         if self._frame_tokens is None or self._frame_tokens.shape[0] != new.shape[0]:
             self._frame_tokens = new.expand(-1, history, -1, -1).contiguous()
@@ -322,6 +386,7 @@ class RT1Policy(PreTrainedPolicy):
     def _load_as_safetensor(cls, model: RT1Policy, model_file: str, map_location: str, strict: bool):
         if not os.path.isfile(model_file):
             raise FileNotFoundError(f"RT-1 weights file not found: {model_file}")
+        _check_checkpoint_features(model.config, Path(model_file).parent / "config.json")
         try:
             state_dict = load_file(model_file, device="cpu")
         except (safetensors.SafetensorError, OSError, ValueError) as e:

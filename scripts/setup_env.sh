@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Create .venv (Python 3.12) with lerobot_policy_rt1 installed in editable mode and its test extras.
+# Idempotent: a second run only re-checks the install.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+find_python() {
+  for candidate in "${PYTHON:-}" python3.12 "$(command -v pyenv >/dev/null && PYENV_VERSION=3.12.1 pyenv which python3.12 2>/dev/null)"; do
+    if [ -n "$candidate" ] && "$candidate" -c 'import sys; assert sys.version_info[:2] >= (3, 12)' 2>/dev/null; then
+      echo "$candidate"; return 0
+    fi
+  done
+  echo "Python >= 3.12 not found (lerobot 0.6 needs it); set PYTHON=/path/to/python3.12" >&2
+  return 1
+}
+
+if [ ! -x .venv/bin/python ]; then
+  py=$(find_python)
+  echo "Creating .venv with $py"
+  "$py" -m venv .venv
+fi
+.venv/bin/python -m pip install --quiet --upgrade pip
+echo "Installing lerobot_policy_rt1 and its dependencies into .venv (first run downloads torch, a few minutes)"
+.venv/bin/python -m pip install --quiet -e ".[test]"
+.venv/bin/python -c "import lerobot, torch, lerobot_rt1; print(f'lerobot {lerobot.__version__}, torch {torch.__version__}: ready')"
