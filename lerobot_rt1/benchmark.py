@@ -65,12 +65,17 @@ def _params(module: torch.nn.Module | None) -> int:
     return 0 if module is None else sum(p.numel() for p in module.parameters())
 
 
-def _episode_latency(policy: RT1Policy, batch_size: int, steps: int, warmup: int, device: str, hw) -> list[float]:
-    """select_action over a simulated episode: new frame each step, as lerobot-eval calls it."""
+def _episode_latency(
+    policy: RT1Policy, batch_size: int, steps: int, warmup: int, device: str, hw, floor: Callable | None = None
+) -> tuple[list[float], list[float]]:
+    """select_action over a simulated episode (a new frame each step, as lerobot-eval calls it).
+
+    With ``floor``, the floor is timed right after each step too, so both see the same machine load.
+    """
     frames = torch.rand(steps + warmup, batch_size, 3, *hw, device=device)
     instruction = torch.randn(batch_size, 512, device=device)
     policy.reset()
-    times = []
+    times, floor_times = [], []
     with torch.inference_mode():
         for i in range(steps + warmup):
             obs = {CAM: frames[i], OBS_INSTRUCTION: instruction}
@@ -78,9 +83,17 @@ def _episode_latency(policy: RT1Policy, batch_size: int, steps: int, warmup: int
             start = time.perf_counter()
             policy.select_action(obs)
             _sync(device)
+            elapsed = (time.perf_counter() - start) * 1e3
+            if floor is not None:
+                start = time.perf_counter()
+                floor()
+                _sync(device)
+                floor_elapsed = (time.perf_counter() - start) * 1e3
             if i >= warmup:
-                times.append((time.perf_counter() - start) * 1e3)
-    return times
+                times.append(elapsed)
+                if floor is not None:
+                    floor_times.append(floor_elapsed)
+    return times, floor_times
 
 
 def _train_step(config: RT1Config, batch_size: int, repeats: int, device: str, hw) -> dict[str, float]:
@@ -130,14 +143,14 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
         },
     }
 
-    # The floor: one bare torchvision B3 `features` pass on one frame of the same size.
+    # The floor: one bare torchvision B3 `features` pass on one frame of the same size, timed
+    # alternately with select_action steps.
     bare = torchvision.models.efficientnet_b3().features.to(device).eval()
     frame = torch.rand(1, 3, *hw, device=device)
     with torch.inference_mode():
-        floor = _summary(_times_ms(lambda: bare(frame), repeats, 3, device))
+        times, floor_times = _episode_latency(policy, 1, steps, 3, device, hw, floor=lambda: bare(frame))
+    floor, latency = _summary(floor_times), _summary(times)
     result["floor_bare_b3_one_frame"] = floor
-
-    latency = _summary(_episode_latency(policy, 1, steps, 3, device, hw))
     result["select_action"] = latency
 
     # Where select_action's time goes: encoding the new frame vs. the transformer pass.
@@ -147,27 +160,38 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
         result["breakdown"] = {
             "encode_new_frame": _summary(_times_ms(lambda: model.encode_frames([frame[:, None]], instruction),
                                                    repeats, 3, device)),
-            "transformer_pass": _summary(_times_ms(lambda: model.decode(tokens), repeats, 3, device)),
+            "transformer_pass": _summary(_times_ms(lambda: model.decode(tokens, last_frame_only=True),
+                                                   repeats, 3, device)),
         }
 
-    # Naive baseline: re-encode all 6 frames every step, then one transformer pass.
+    # Naive baselines: re-encode all 6 frames every step, then one transformer pass; and the
+    # straightforward RT-1 that also decodes the 11 action tokens one transformer pass at a time.
     window = {CAM: torch.rand(1, config.n_obs_steps, 3, *hw, device=device), OBS_INSTRUCTION: instruction}
+
+    def straightforward():
+        frames = model.encode_frames([window[CAM]], instruction)
+        for _ in range(config.action_dim):
+            model.decode(frames, last_frame_only=True)
+
     with torch.inference_mode():
         naive = _summary(_times_ms(lambda: policy.predict_action_chunk(window), max(3, repeats // 2), 2, device))
+        straight = _summary(_times_ms(straightforward, 3, 1, device))
     result["naive_recompute_6_frames"] = naive
+    result["naive_recompute_6_frames_autoregressive_decoding"] = straight
 
     ar_config = _config(device, 11, hw, autoregressive=True)
     ar_policy = RT1Policy(ar_config).to(device).eval()
-    autoregressive = _summary(_episode_latency(ar_policy, 1, max(5, steps // 2), 3, device, hw))
+    autoregressive = _summary(_episode_latency(ar_policy, 1, max(5, steps // 2), 3, device, hw)[0])
     result["autoregressive_ablation_select_action"] = autoregressive
     del ar_policy
 
-    batched = _summary(_episode_latency(policy, 4, max(5, steps // 2), 2, device, hw))
+    batched = _summary(_episode_latency(policy, 4, max(5, steps // 2), 2, device, hw)[0])
     result["select_action_batch4"] = {**batched, "per_env_ms": round(batched["p50_ms"] / 4, 2)}
 
     result["ratios"] = {
         "select_action_over_floor": round(latency["p50_ms"] / floor["p50_ms"], 3),
         "naive_over_select_action": round(naive["p50_ms"] / latency["p50_ms"], 2),
+        "naive_autoregressive_over_select_action": round(straight["p50_ms"] / latency["p50_ms"], 2),
         "autoregressive_over_select_action": round(autoregressive["p50_ms"] / latency["p50_ms"], 2),
         "batch4_per_env_over_batch1": round(batched["p50_ms"] / 4 / latency["p50_ms"], 3),
         "closed_loop_hz": round(1e3 / latency["p50_ms"], 2),

@@ -117,8 +117,15 @@ class RT1(nn.Module):
             tokens.append(self.state_proj(state).unsqueeze(2))
         return torch.cat(tokens, dim=2)
 
-    def decode(self, frame_tokens: Tensor, action_tokens: Tensor | None = None, pad: Tensor | None = None) -> Tensor:
-        """Frame tokens (B, T, N, D) -> logits (B, T, A, V) in one transformer pass.
+    def decode(
+        self,
+        frame_tokens: Tensor,
+        action_tokens: Tensor | None = None,
+        pad: Tensor | None = None,
+        last_frame_only: bool = False,
+    ) -> Tensor:
+        """Frame tokens (B, T, N, D) -> logits (B, T, A, V) in one transformer pass
+        ((B, 1, A, V) for the last frame only with ``last_frame_only``).
 
         Action-slot inputs are zero, as in the official implementation (its action-token embedding is
         overwritten with zeros). With ``autoregressive=True`` they embed ``action_tokens`` (B, T, A)
@@ -133,9 +140,11 @@ class RT1(nn.Module):
             slots = frame_tokens.new_zeros(b, t, self.action_dim, d)
         sequence = torch.cat([frame_tokens, slots], dim=2).flatten(1, 2)  # (B, T*(N+A), D)
         length = sequence.shape[1]
-        logits = self.transformer(sequence, self.attention_mask[:length, :length])
-        index = self.readout_index[: t * self.action_dim]
-        return logits[:, index].view(b, t, self.action_dim, -1)
+        readout = self.readout_index[(t - 1) * self.action_dim : t * self.action_dim] if last_frame_only else (
+            self.readout_index[: t * self.action_dim]
+        )
+        logits = self.transformer(sequence, self.attention_mask[:length, :length], readout)
+        return logits.view(b, -1, self.action_dim, logits.shape[-1])
 
     def forward(
         self,
@@ -330,10 +339,10 @@ class RT1Policy(PreTrainedPolicy):
         first_camera = batch[next(iter(self.config.image_features))] if self.config.image_features else None
         if first_camera is not None and first_camera.dim() == 5:
             batch = self._pad_history(batch)
-            logits = self.model(
+            frames = self.model.encode_frames(
                 self._images(batch, time_axis=True), self._instruction(batch), self._state(batch, True)
             )
-            return self._argmax(logits[:, -1:])
+            return self._argmax(self.model.decode(frames, last_frame_only=True))
         return self._step(batch).unsqueeze(1)
 
     @torch.no_grad()
@@ -352,7 +361,7 @@ class RT1Policy(PreTrainedPolicy):
         else:
             self._frame_tokens = torch.cat([self._frame_tokens[:, 1:], new], dim=1)
         if not self.config.autoregressive:
-            return self._argmax(self.model.decode(self._frame_tokens)[:, -1])
+            return self._argmax(self.model.decode(self._frame_tokens, last_frame_only=True)[:, -1])
         return self._decode_autoregressive()
 
     def _decode_autoregressive(self) -> Tensor:
@@ -367,7 +376,7 @@ class RT1Policy(PreTrainedPolicy):
             pad[:, :-1] = self._past_pad[:, 1:]
         pad[:, -1] = False
         for k in range(a):
-            logits = self.model.decode(self._frame_tokens, actions, pad)
+            logits = self.model.decode(self._frame_tokens, actions, pad, last_frame_only=True)
             actions[:, -1, k] = self._argmax(logits[:, -1])[:, k]
         self._past_actions, self._past_pad = actions, pad
         return actions[:, -1]

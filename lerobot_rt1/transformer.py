@@ -40,14 +40,21 @@ class SelfAttention(nn.Module):
         self.qkv = nn.Linear(dim, 3 * num_heads * head_dim)
         self.out = nn.Linear(num_heads * head_dim, dim)
 
-    def forward(self, x: Tensor, mask: Tensor) -> Tensor:
-        """x: (B, L, D), mask: (L, L) bool -> (B, L, D)."""
+    def forward(self, x: Tensor, mask: Tensor, rows: Tensor | None = None) -> Tensor:
+        """x: (B, L, D), mask: (L, L) bool -> (B, L, D); with ``rows`` (R,) only those queries -> (B, R, D)."""
         b, length, _ = x.shape
-        q, k, v = self.qkv(x).view(b, length, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4)
+        heads, width = self.num_heads, self.num_heads * self.head_dim
+        if rows is None:
+            q, k, v = self.qkv(x).view(b, length, 3, heads, self.head_dim).permute(2, 0, 3, 1, 4)
+        else:
+            weight, bias = self.qkv.weight, self.qkv.bias
+            q = F.linear(x[:, rows], weight[:width], bias[:width]).view(b, -1, heads, self.head_dim).transpose(1, 2)
+            k, v = F.linear(x, weight[width:], bias[width:]).view(b, length, 2, heads, self.head_dim).permute(2, 0, 3, 1, 4)
+            mask = mask[rows]
         y = F.scaled_dot_product_attention(
             q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0
         )
-        return self.out(y.transpose(1, 2).reshape(b, length, self.num_heads * self.head_dim))
+        return self.out(y.transpose(1, 2).reshape(b, -1, width))
 
 
 class FeedForward(nn.Module):
@@ -89,8 +96,10 @@ class Block(nn.Module):
         self.ff = FeedForward(dim, ff_dim, ff_kind)
         self.dropout = nn.Dropout(dropout)
 
-    def forward(self, x: Tensor, mask: Tensor) -> Tensor:
-        x = x + self.attn(self.norm1(x), mask)
+    def forward(self, x: Tensor, mask: Tensor, rows: Tensor | None = None) -> Tensor:
+        """(B, L, D) -> (B, L, D), or (B, R, D) for the query ``rows`` only."""
+        attended = self.attn(self.norm1(x), mask, rows)
+        x = (x if rows is None else x[:, rows]) + attended
         return x + self.dropout(self.ff(self.norm2(x)))
 
 
@@ -122,9 +131,13 @@ class Transformer(nn.Module):
         )
         self.head = nn.Linear(dim, vocab_size)
 
-    def forward(self, tokens: Tensor, mask: Tensor) -> Tensor:
-        """tokens: (B, L, D), L <= max_len; mask: (L, L) bool -> (B, L, vocab_size)."""
+    def forward(self, tokens: Tensor, mask: Tensor, readout: Tensor | None = None) -> Tensor:
+        """tokens: (B, L, D), L <= max_len; mask: (L, L) bool -> logits (B, L, vocab_size).
+
+        With ``readout`` (R,) positions, logits (B, R, vocab_size) of those positions only: the last
+        block then computes just those queries (its other outputs would be thrown away).
+        """
         x = self.token_proj(tokens) + self.position.weight[: tokens.shape[1]]
-        for block in self.blocks:
+        for block in self.blocks[:-1]:
             x = block(x, mask)
-        return self.head(x)
+        return self.head(self.blocks[-1](x, mask, readout))

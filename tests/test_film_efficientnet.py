@@ -59,3 +59,23 @@ def test_missing_weights_download_gives_clear_message(monkeypatch, tmp_path):
     )
     with pytest.raises(RuntimeError, match="pretrained_backbone_weights=null"):
         FiLMEfficientNet("efficientnet_b0", weights="EfficientNet_B0_Weights.IMAGENET1K_V1")
+
+
+def test_batchnorm_folding_at_inference_matches_and_follows_weight_changes():
+    enc = FiLMEfficientNet("efficientnet_b0", out_dim=16, image_size=(64, 64))
+    enc.train()
+    for _ in range(3):  # give the BatchNorms non-trivial running statistics
+        enc(torch.rand(4, 3, 64, 64), torch.randn(4, 512))
+    enc.eval()
+    images, context = torch.rand(2, 3, 64, 64), torch.randn(2, 512)
+    with torch.enable_grad():
+        reference = enc(images, context)  # gradients on: the trained modules themselves
+    with torch.no_grad():
+        folded = enc(images, context)
+        assert enc._folded is not None
+        torch.testing.assert_close(folded, reference, rtol=1e-4, atol=1e-5 * reference.abs().max().item())
+        enc.top[1].bias.add_(1.0)  # an in-place change of a BN parameter invalidates the copy
+        changed = enc(images, context)
+    with torch.enable_grad():
+        torch.testing.assert_close(changed, enc(images, context), rtol=1e-4, atol=1e-5 * reference.abs().max().item())
+    assert (changed - folded).abs().max() > 0.1 * folded.abs().max()

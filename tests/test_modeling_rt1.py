@@ -145,3 +145,14 @@ def test_two_cameras_each_tokenized_separately():
     assert policy.config.tokens_per_frame == 2 * 4
     batch = window_batch(cams=cams)
     assert logits(policy, batch).shape == (2, 6, 3, 256)
+
+
+def test_last_frame_readout_equals_full_pass():
+    policy = trained_like(RT1Policy(tiny_config()))
+    batch = window_batch()
+    with torch.no_grad():
+        frames = policy.model.encode_frames([batch[CAM]], batch[OBS_INSTRUCTION])
+        full = policy.model.decode(frames)
+        last = policy.model.decode(frames, last_frame_only=True)
+    assert last.shape == (2, 1, 3, 256)
+    torch.testing.assert_close(last[:, 0], full[:, -1])
