@@ -30,7 +30,9 @@ def eval_task_string(env: gym.Env) -> str:
     return ""
 
 
-def record(root: Path, episodes: int, max_steps: int, seed: int, repo_id: str = "local/pusht_scripted") -> LeRobotDataset:
+def record(
+    root: Path, episodes: int, max_steps: int, seed: int, repo_id: str = "local/pusht_scripted"
+) -> LeRobotDataset:
     config = PushtEnv()
     env = gym.make(f"{config.package_name}/{config.task}", **{**config.gym_kwargs, "max_episode_steps": max_steps})
     expert = PushTExpert()

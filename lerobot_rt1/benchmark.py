@@ -34,6 +34,17 @@ def _config(device: str, action_dim: int, image_hw: tuple[int, int], **overrides
     return config
 
 
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def _sync(device: str) -> None:
     if device.startswith("cuda"):
         torch.cuda.synchronize()
@@ -129,7 +140,7 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
     result: dict = {
         "machine": {
             "device": device,
-            "name": torch.cuda.get_device_name() if device.startswith("cuda") else platform.processor() or "cpu",
+            "name": torch.cuda.get_device_name() if device.startswith("cuda") else _cpu_name(),
             "torch_threads": torch.get_num_threads(),
             "torch": torch.__version__,
         },
@@ -196,7 +207,6 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
         "batch4_per_env_over_batch1": round(batched["p50_ms"] / 4 / latency["p50_ms"], 3),
         "closed_loop_hz": round(1e3 / latency["p50_ms"], 2),
     }
-    del policy
 
     full_train = _config(device, 11, hw, use_amp=device.startswith("cuda"))
     result["train_full_size"] = _train_step(full_train, train_batch, train_repeats, device, hw)
@@ -209,6 +219,42 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
     return result
 
 
+def _cuda_memory(peak: dict) -> str:
+    return f", CUDA {peak['cuda_max_allocated_mb']} MB" if "cuda_max_allocated_mb" in peak else ""
+
+
+def markdown_table(result: dict) -> str:
+    """The README's performance table, from one benchmark result."""
+    r, m = result["ratios"], result["machine"]
+    rows = [
+        ("`select_action` p50 / p90 (closed loop, batch 1)",
+         f"{result['select_action']['p50_ms']} / {result['select_action']['p90_ms']} ms ({r['closed_loop_hz']} Hz)"),
+        ("floor: bare torchvision B3, one frame (same run)", f"{result['floor_bare_b3_one_frame']['p50_ms']} ms"),
+        ("`select_action` / floor", f"{r['select_action_over_floor']}x"),
+        ("  of which: encode the new frame / transformer pass",
+         f"{result['breakdown']['encode_new_frame']['p50_ms']} / "
+         f"{result['breakdown']['transformer_pass']['p50_ms']} ms"),
+        ("naive: re-encode 6 frames, one pass", f"{result['naive_recompute_6_frames']['p50_ms']} ms "
+         f"({r['naive_over_select_action']}x slower)"),
+        ("naive: re-encode 6 frames, 11 autoregressive passes",
+         f"{result['naive_recompute_6_frames_autoregressive_decoding']['p50_ms']} ms "
+         f"({r['naive_autoregressive_over_select_action']}x slower)"),
+        ("autoregressive ablation (token cache, 11 passes)",
+         f"{result['autoregressive_ablation_select_action']['p50_ms']} ms "
+         f"({r['autoregressive_over_select_action']}x slower)"),
+        ("4 envs batched, per env", f"{result['select_action_batch4']['per_env_ms']} ms "
+         f"({r['batch4_per_env_over_batch1']}x of batch 1)"),
+        (f"training step, full size, batch {result['train_full_size']['batch_size']}",
+         f"{result['train_full_size']['step_ms']} ms ({result['train_full_size']['samples_per_s']} samples/s)"),
+        (f"training step, CPU-sized, batch {result['train_cpu_sized']['batch_size']}",
+         f"{result['train_cpu_sized']['step_ms']} ms ({result['train_cpu_sized']['samples_per_s']} samples/s)"),
+        ("peak memory (RSS)", f"{result['peak_memory']['rss_mb']} MB" + _cuda_memory(result["peak_memory"])),
+    ]
+    head = (f"Full-size RT-1 ({result['params']['total'] / 1e6:.1f} M parameters) on {m['device']} "
+            f"({m['name']}, {m['torch_threads']} threads, torch {m['torch']}):\n\n")
+    return head + "| measure | value |\n|---|---|\n" + "\n".join(f"| {a} | {b} |" for a, b in rows)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
@@ -217,6 +263,7 @@ def main() -> None:
     parser.add_argument("--train-repeats", type=int, default=3)
     parser.add_argument("--train-batch", type=int, default=2, help="batch of the full-size training step")
     parser.add_argument("--output", help="also write the JSON here")
+    parser.add_argument("--markdown", action="store_true", help="also print the README's Markdown table")
     args = parser.parse_args()
     result = run(args.device, args.repeats, args.steps, args.train_repeats, args.train_batch)
     text = json.dumps(result, indent=2)
@@ -224,6 +271,8 @@ def main() -> None:
     if args.output:
         with open(args.output, "w") as f:
             f.write(text + "\n")
+    if args.markdown:
+        print(markdown_table(result))
 
 
 if __name__ == "__main__":

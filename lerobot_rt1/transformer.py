@@ -49,7 +49,8 @@ class SelfAttention(nn.Module):
         else:
             weight, bias = self.qkv.weight, self.qkv.bias
             q = F.linear(x[:, rows], weight[:width], bias[:width]).view(b, -1, heads, self.head_dim).transpose(1, 2)
-            k, v = F.linear(x, weight[width:], bias[width:]).view(b, length, 2, heads, self.head_dim).permute(2, 0, 3, 1, 4)
+            kv = F.linear(x, weight[width:], bias[width:])
+            k, v = kv.view(b, length, 2, heads, self.head_dim).permute(2, 0, 3, 1, 4)
             mask = mask[rows]
         y = F.scaled_dot_product_attention(
             q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0

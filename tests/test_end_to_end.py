@@ -31,7 +31,7 @@ def trained(tmp_path_factory):
 
 def test_train_writes_lerobot_checkpoints(trained):
     root, log = trained
-    assert len(losses(log)) == 4 and all(l > 0 for l in losses(log))
+    assert len(losses(log)) == 4 and all(value > 0 for value in losses(log))
     model_dir = root / "run/checkpoints/000004/pretrained_model"
     for name in ("config.json", "model.safetensors", "train_config.json", "policy_preprocessor.json",
                  "policy_postprocessor.json", "policy_preprocessor_step_3_normalizer_processor.safetensors",
@@ -130,7 +130,8 @@ def test_video_two_cameras_no_state_other_action_dim(tmp_path):
 
 def test_with_state_token(tmp_path):
     make_dataset(tmp_path / "st", n_episodes=2)
-    log = lerobot_cli("lerobot-train", *train_args(tmp_path / "st", tmp_path / "run", steps=2), "--policy.use_state=true")
+    args = train_args(tmp_path / "st", tmp_path / "run", steps=2)
+    log = lerobot_cli("lerobot-train", *args, "--policy.use_state=true")
     assert len(losses(log)) == 2
 
 
@@ -167,13 +168,4 @@ def test_aloha_eval(tmp_path):
     assert eval_info(tmp_path / "eval")["overall"]["n_episodes"] == 1
 
 
-def test_metaworld_eval_with_language(tmp_path):
-    make_dataset(tmp_path / "mw", cameras=("observation.image",), image_hw=(64, 64), action_dim=4, state_dim=4,
-                 n_episodes=2, episode_length=6)
-    lerobot_cli("lerobot-train", *train_args(tmp_path / "mw", tmp_path / "run", steps=1, batch_size=2))
-    lerobot_cli(
-        "lerobot-eval", f"--policy.path={tmp_path / 'run/checkpoints/000001/pretrained_model'}",
-        "--policy.device=cpu", "--env.type=metaworld", "--env.task=reach-v3", "--env.episode_length=3",
-        "--eval.n_episodes=1", "--eval.batch_size=1", f"--output_dir={tmp_path / 'eval'}",
-    )
-    assert eval_info(tmp_path / "eval")["overall"]["n_episodes"] == 1
+# MetaWorld (language tasks): record, train, lerobot-eval in tests/test_examples.py::test_metaworld_multitask_smoke.

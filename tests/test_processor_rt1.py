@@ -108,7 +108,8 @@ def test_processors_save_and_reload_in_a_fresh_process(tmp_path: Path):
     names = [s.get("registry_name") for s in saved["steps"]]
     assert names == ["rename_observations_processor", "to_batch_processor", "device_processor",
                      "normalizer_processor", "rt1_instruction_embedding", "rt1_action_tokenizer"]
-    post_names = [s.get("registry_name") for s in json.loads((tmp_path / "policy_postprocessor.json").read_text())["steps"]]
+    saved_post = json.loads((tmp_path / "policy_postprocessor.json").read_text())
+    post_names = [s.get("registry_name") for s in saved_post["steps"]]
     assert post_names == ["rt1_action_detokenizer", "unnormalizer_processor", "device_processor"]
     torch.save(batch, tmp_path / "batch.pt")
     subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path)], check=True)

@@ -1,0 +1,207 @@
+"""Does RT-1 learn? One language-conditioned RT-1 on three MetaWorld tasks, against LeRobot's ACT.
+
+    MUJOCO_GL=egl python examples/metaworld_multitask.py --out outputs/metaworld --results results/metaworld
+
+Stages (each skipped when its output already exists, so a stopped run can be continued):
+1. record scripted-expert demonstrations of every task (`record_metaworld_demos.py`);
+2. train RT-1 (`configs/metaworld_cpu.json`) on all tasks together with `lerobot-train`;
+3. train LeRobot's ACT on the same data, same steps and batch size;
+4. evaluate both per task with `lerobot-eval` (success over `--eval-episodes` episodes);
+5. language check: RT-1 in one task's env, given another task's instruction, against the right one;
+6. write `results.json`, `results.md` and `results.png` (success per task; training loss curves).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+TASKS = ["reach-v3", "button-press-topdown-v3", "drawer-close-v3"]
+
+
+def cli(name: str, *args: str, log: Path) -> float:
+    """Run a LeRobot command line, teeing its output to ``log``; returns its wall time."""
+    cmd = [str(Path(sys.executable).parent / name), *args]
+    print("$ " + " ".join(cmd), flush=True)
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    start = time.time()
+    with open(log, "w") as f:
+        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
+    if proc.returncode != 0:
+        raise SystemExit(f"{name} failed; see {log}:\n{log.read_text()[-3000:]}")
+    return time.time() - start
+
+
+def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, seed: int, size: int) -> float:
+    if (out / "checkpoints/last/pretrained_model/model.safetensors").exists():
+        return json.loads((out / "wall_s.json").read_text())["wall_s"]
+    common = [f"--dataset.root={dataset}", f"--steps={steps}", f"--batch_size={batch_size}", f"--save_freq={steps}",
+              f"--output_dir={out}", f"--seed={seed}", "--log_freq=25"]
+    if policy == "rt1":
+        args = [f"--config_path={REPO / 'configs/metaworld_cpu.json'}", f"--policy.image_size=[{size},{size}]", *common]
+    else:  # LeRobot's ACT, short chunks for 50-80-step episodes, no ImageNet download
+        args = ["--policy.type=act", f"--dataset.repo_id=local/{dataset.name}", "--dataset.video_backend=pyav",
+                "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.pretrained_backbone_weights=null",
+                "--policy.chunk_size=20", "--policy.n_action_steps=20", "--num_workers=1", *common]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    wall = cli("lerobot-train", *args, log=out.parent / f"{out.name}_train.log")
+    (out / "wall_s.json").write_text(json.dumps({"wall_s": wall}))
+    return wall
+
+
+def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, length: int, seed: int) -> dict:
+    info_file = out / "eval_info.json"
+    if not info_file.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        cli("lerobot-eval", f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=metaworld",
+            f"--env.task={task}", f"--env.episode_length={length}", f"--eval.n_episodes={episodes}",
+            "--eval.batch_size=1", f"--seed={seed}", f"--output_dir={out}", log=out.parent / f"{out.name}.log")
+    overall = json.loads(info_file.read_text())["overall"]
+    return {"success": overall["pc_success"] / 100, "episodes": overall["n_episodes"]}
+
+
+def instruction_swap(checkpoint: Path, task: str, instruction: str, episodes: int, length: int, seed: int) -> float:
+    """Success of RT-1 in ``task``'s env when told ``instruction`` (LeRobot's env, processors, policy)."""
+    import numpy as np
+    import torch
+    from lerobot.envs.metaworld import MetaworldEnv
+    from lerobot.envs.utils import preprocess_observation
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_rt1 import RT1Policy
+
+    policy = RT1Policy.from_pretrained(checkpoint)
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
+    env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
+    successes = 0
+    for episode in range(episodes):
+        observation, _ = env.reset(seed=seed + episode)
+        policy.reset()
+        for _ in range(length):
+            batch = preprocess_observation({k: np.asarray(v)[None] for k, v in observation.items()})
+            batch["task"] = [instruction]
+            with torch.inference_mode():
+                action = post(policy.select_action(pre(batch)))[0].numpy()
+            observation, _, terminated, truncated, info = env.step(action)
+            if info.get("is_success"):
+                successes += 1
+                break
+            if terminated or truncated:
+                break
+    env.close()
+    return successes / episodes
+
+
+def losses(log: Path) -> list[tuple[int, float]]:
+    return [(int(s), float(v)) for s, v in re.findall(r"step:(\d+) .*?loss:([0-9.]+)", log.read_text())]
+
+
+def write_results(results: dict, out: Path, results_dir: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    results_dir.mkdir(parents=True, exist_ok=True)
+    (results_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    tasks = results["tasks"]
+    lines = ["| task | instruction | RT-1 success | ACT success |", "|---|---|---|---|"]
+    for task in tasks:
+        rt1, act = results["rt1"]["eval"][task], results["act"]["eval"][task]
+        lines.append(f"| {task} | {results['instructions'][task]} | {rt1['success']:.0%} ({rt1['episodes']} ep) | "
+                     f"{act['success']:.0%} ({act['episodes']} ep) |")
+    swap = results.get("language_swap")
+    if swap:
+        lines += ["", f"Language check in `{swap['env_task']}`: right instruction {swap['right']:.0%}, "
+                  f"instruction of `{swap['wrong_task']}` {swap['wrong']:.0%} ({swap['episodes']} episodes each)."]
+    lines += ["", f"Training: {results['steps']} steps, batch {results['batch_size']}; wall time RT-1 "
+              f"{results['rt1']['train_wall_s'] / 60:.1f} min, ACT {results['act']['train_wall_s'] / 60:.1f} min."]
+    (results_dir / "results.md").write_text("\n".join(lines) + "\n")
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    x = range(len(tasks))
+    ax1.bar([i - 0.2 for i in x], [results["rt1"]["eval"][t]["success"] for t in tasks], 0.4, label="RT-1")
+    ax1.bar([i + 0.2 for i in x], [results["act"]["eval"][t]["success"] for t in tasks], 0.4, label="ACT")
+    ax1.set_xticks(list(x), tasks, rotation=10)
+    ax1.set_ylim(0, 1)
+    ax1.set_ylabel("success rate")
+    ax1.legend()
+    ax1.set_title("lerobot-eval success per task")
+    for name in ("rt1", "act"):
+        curve = results[name]["loss_curve"]
+        if curve:
+            label = f"{name.upper()} ({results[name]['loss_name']})"
+            ax2.plot([s for s, _ in curve], [v for _, v in curve], label=label)
+    ax2.set_xlabel("training step")
+    ax2.set_yscale("log")
+    ax2.legend()
+    ax2.set_title("training loss")
+    fig.tight_layout()
+    fig.savefig(results_dir / "results.png", dpi=110)
+    print((results_dir / "results.md").read_text())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=REPO / "outputs/metaworld", help="datasets, runs, eval logs")
+    parser.add_argument("--results", type=Path, default=REPO / "results/metaworld", help="tables and plot")
+    parser.add_argument("--tasks", nargs="+", default=TASKS)
+    parser.add_argument("--episodes", type=int, default=20, help="demonstrations per task")
+    parser.add_argument("--size", type=int, default=96, help="stored frame size (= RT-1 image_size)")
+    parser.add_argument("--steps", type=int, default=1500)
+    parser.add_argument("--batch-size", type=int, default=16)
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--eval-length", type=int, default=150)
+    parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--skip-act", action="store_true")
+    args = parser.parse_args()
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from lerobot.envs.metaworld import TASK_DESCRIPTIONS
+    from record_metaworld_demos import record
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    dataset = args.out / "dataset"
+    if not (dataset / "meta/info.json").exists():
+        record(dataset, args.tasks, args.episodes, args.size, max_steps=200, seed=0)
+    results = {"tasks": args.tasks, "instructions": {t: TASK_DESCRIPTIONS[t] for t in args.tasks},
+               "steps": args.steps, "batch_size": args.batch_size, "seed": args.seed,
+               "recording": json.loads((dataset / "recording_summary.json").read_text())}
+    eval_seed = 10_000  # eval episodes use seeds the demonstrations (0..) never saw
+    for name in ("rt1", "act"):
+        if name == "act" and args.skip_act:
+            continue
+        wall = train(name, dataset, args.out / name, args.steps, args.batch_size, args.seed, args.size)
+        checkpoint = args.out / name / "checkpoints/last/pretrained_model"
+        results[name] = {
+            "train_wall_s": round(wall, 1),
+            "loss_curve": losses(args.out / f"{name}_train.log"),
+            "loss_name": "token cross-entropy" if name == "rt1" else "L1 + KL",
+            "eval": {t: evaluate(checkpoint, t, args.out / f"eval_{name}_{t}", args.eval_episodes,
+                                 args.eval_length, eval_seed) for t in args.tasks},
+        }
+    if len(args.tasks) > 1:
+        env_task, wrong_task = args.tasks[1], args.tasks[-1]
+        checkpoint = args.out / "rt1/checkpoints/last/pretrained_model"
+        results["language_swap"] = {
+            "env_task": env_task, "wrong_task": wrong_task, "episodes": args.eval_episodes,
+            "right": instruction_swap(checkpoint, env_task, TASK_DESCRIPTIONS[env_task], args.eval_episodes,
+                                      args.eval_length, eval_seed),
+            "wrong": instruction_swap(checkpoint, env_task, TASK_DESCRIPTIONS[wrong_task], args.eval_episodes,
+                                      args.eval_length, eval_seed),
+        }
+    if args.skip_act:
+        results["act"] = {"train_wall_s": 0.0, "loss_curve": [], "loss_name": "-",
+                          "eval": {t: {"success": float("nan"), "episodes": 0} for t in args.tasks}}
+    write_results(results, args.out, args.results)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,40 @@
+"""The examples run as documented (CI-sized arguments)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.slow
+EXAMPLES = Path(__file__).parents[1] / "examples"
+
+
+def run(script: str, *args: str, timeout: int = 900) -> str:
+    proc = subprocess.run([sys.executable, str(EXAMPLES / script), *args], capture_output=True, text=True,
+                          timeout=timeout, env={**__import__("os").environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"})
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-5000:]
+    return out
+
+
+def test_quickstart_main_job(tmp_path):
+    # The script `bash scripts/quickstart.sh` runs, with fewer episodes and steps.
+    out = run("quickstart.py", f"--output-dir={tmp_path / 'qs'}", "--episodes=3", "--max-steps=20",
+              "--steps=3", "--eval-episodes=1", "--eval-length=5")
+    assert "checkpoint:" in out and "videos:" in out
+    assert (tmp_path / "qs/train/checkpoints/last/pretrained_model/model.safetensors").is_file()
+    assert list((tmp_path / "qs/eval/videos").glob("**/*.mp4"))
+
+
+def test_metaworld_multitask_smoke(tmp_path):
+    run("metaworld_multitask.py", f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", "--tasks", "reach-v3",
+        "--episodes=2", "--size=64", "--steps=2", "--batch-size=2", "--eval-episodes=1", "--eval-length=5")
+    results = json.loads((tmp_path / "res/results.json").read_text())
+    assert results["recording"]["tasks"]["reach-v3"]["episodes"] == 2
+    for name in ("rt1", "act"):
+        assert results[name]["eval"]["reach-v3"]["episodes"] == 1
+        assert len(results[name]["loss_curve"]) >= 1
+    assert (tmp_path / "res/results.png").stat().st_size > 1000
+    assert "| reach-v3 |" in (tmp_path / "res/results.md").read_text()
