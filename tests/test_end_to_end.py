@@ -169,3 +169,20 @@ def test_aloha_eval(tmp_path):
 
 
 # MetaWorld (language tasks): record, train, lerobot-eval in tests/test_examples.py::test_metaworld_multitask_smoke.
+
+
+def test_ddp_two_processes_with_accelerate(trained, tmp_path):
+    """LeRobot's multi-GPU path (Accelerate DDP), here as two CPU processes: gradients must sync."""
+    import subprocess
+
+    root, _ = trained
+    accelerate = Path(sys.executable).parent / "accelerate"
+    args = train_args(root / "ds", tmp_path / "ddp", steps=2, batch_size=2)
+    env = {**__import__("os").environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([str(accelerate), "launch", "--cpu", "--num_processes=2", "--num_machines=1",
+                           "--mixed_precision=no", "--dynamo_backend=no", "-m", "lerobot.scripts.lerobot_train", *args],
+                          capture_output=True, text=True, env=env, timeout=600)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-5000:]
+    assert "Effective batch size: 2 x 2 = 4" in out
+    assert (tmp_path / "ddp/checkpoints/000002/pretrained_model/model.safetensors").is_file()

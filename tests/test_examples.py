@@ -38,3 +38,13 @@ def test_metaworld_multitask_smoke(tmp_path):
         assert len(results[name]["loss_curve"]) >= 1
     assert (tmp_path / "res/results.png").stat().st_size > 1000
     assert "| reach-v3 |" in (tmp_path / "res/results.md").read_text()
+
+
+def test_rt1_data_contract_and_load_pretrained(tmp_path):
+    out = run("rt1_data_contract.py", f"--out={tmp_path / 'c'}", "--episodes=3", "--length=6", "--steps=2")
+    assert "token_accuracy" in out and "mode_accuracy" in out
+    checkpoint = tmp_path / "c/train/checkpoints/last/pretrained_model"
+    config = json.loads((checkpoint / "config.json").read_text())
+    assert config["discrete_action_dims"] == [0] and config["output_features"]["action"]["shape"] == [11]
+    loaded = run("load_pretrained.py", str(checkpoint), "--steps=2")
+    assert "11-d actions" in loaded and "step 1: action" in loaded
