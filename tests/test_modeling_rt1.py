@@ -156,3 +156,19 @@ def test_last_frame_readout_equals_full_pass():
         last = policy.model.decode(frames, last_frame_only=True)
     assert last.shape == (2, 1, 3, 256)
     torch.testing.assert_close(last[:, 0], full[:, -1])
+
+
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+def test_mixed_precision_forward_backward_and_inference(dtype):
+    # What `--policy.use_amp=true` does (LeRobot autocasts forward); run here on the CPU.
+    policy = RT1Policy(tiny_config()).train()
+    batch = window_batch()
+    with torch.autocast("cpu", dtype=dtype):
+        loss, info = policy.forward(batch)
+    assert loss.dtype == torch.float32 and torch.isfinite(loss)
+    loss.backward()
+    assert all(torch.isfinite(p.grad).all() for p in policy.parameters() if p.grad is not None)
+    policy.eval()
+    with torch.inference_mode(), torch.autocast("cpu", dtype=dtype):
+        tokens = policy.select_action({CAM: torch.rand(2, 3, 48, 64), OBS_INSTRUCTION: torch.randn(2, 512)})
+    assert tokens.shape == (2, 3) and tokens.dtype == torch.long
