@@ -62,7 +62,8 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, length: int,
         out.parent.mkdir(parents=True, exist_ok=True)
         cli("lerobot-eval", f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=metaworld",
             f"--env.task={task}", f"--env.episode_length={length}", f"--eval.n_episodes={episodes}",
-            "--eval.batch_size=1", f"--seed={seed}", f"--output_dir={out}", log=out.parent / f"{out.name}.log")
+            f"--eval.batch_size={min(episodes, 10)}", f"--seed={seed}", f"--output_dir={out}",
+            log=out.parent / f"{out.name}.log")
     overall = json.loads(info_file.read_text())["overall"]
     return {"success": overall["pc_success"] / 100, "episodes": overall["n_episodes"]}
 
@@ -158,7 +159,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1500)
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--eval-episodes", type=int, default=10)
-    parser.add_argument("--eval-length", type=int, default=150)
+    parser.add_argument("--eval-length", type=int, default=150,
+                        help="step cap of the language check (lerobot-eval's MetaWorld episodes are 500 steps)")
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--skip-act", action="store_true")
     args = parser.parse_args()
