@@ -43,7 +43,7 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
     if (out / "checkpoints/last/pretrained_model/model.safetensors").exists():
         return json.loads((out / "wall_s.json").read_text())["wall_s"]
     common = [f"--dataset.root={dataset}", f"--steps={steps}", f"--batch_size={batch_size}", f"--save_freq={steps}",
-              f"--output_dir={out}", f"--seed={seed}", "--log_freq=25"]
+              f"--output_dir={out}", f"--seed={seed}", f"--log_freq={min(25, steps)}"]
     if policy == "rt1":
         args = [f"--config_path={REPO / 'configs/metaworld_cpu.json'}", f"--policy.image_size=[{size},{size}]", *common]
     else:  # LeRobot's ACT, short chunks for 50-80-step episodes, no ImageNet download

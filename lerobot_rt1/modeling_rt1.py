@@ -225,6 +225,12 @@ class RT1Policy(PreTrainedPolicy):
                 "preprocessor (make_rt1_pre_post_processors), which embeds `task`."
             )
         instruction = batch[key]
+        if instruction.dim() == 1:  # one unbatched embedding (custom keys are not batched by LeRobot)
+            instruction = instruction.unsqueeze(0)
+        if instruction.shape[-1] != EMBEDDING_DIM or instruction.dim() > 3:
+            raise ValueError(
+                f"`{key}` must be (B, {EMBEDDING_DIM}) or (B, T, {EMBEDDING_DIM}), got {tuple(instruction.shape)}."
+            )
         return instruction[:, -1] if instruction.dim() == 3 else instruction
 
     def _images(self, batch: dict[str, Tensor], time_axis: bool) -> list[Tensor]:

@@ -171,18 +171,23 @@ def test_aloha_eval(tmp_path):
 # MetaWorld (language tasks): record, train, lerobot-eval in tests/test_examples.py::test_metaworld_multitask_smoke.
 
 
-def test_ddp_two_processes_with_accelerate(trained, tmp_path):
-    """LeRobot's multi-GPU path (Accelerate DDP), here as two CPU processes: gradients must sync."""
+def test_ddp_two_processes(trained, tmp_path):
+    """LeRobot's multi-process path (Accelerate over torch.distributed DDP), as two CPU processes with gloo.
+
+    `accelerate launch --cpu --num_processes 2` starts a single process on a CPU-only machine with
+    accelerate 1.16, so the two ranks are started with torchrun, which Accelerate picks up.
+    """
+    import os
     import subprocess
 
     root, _ = trained
-    accelerate = Path(sys.executable).parent / "accelerate"
+    torchrun = Path(sys.executable).parent / "torchrun"
     args = train_args(root / "ds", tmp_path / "ddp", steps=2, batch_size=2)
-    env = {**__import__("os").environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([str(accelerate), "launch", "--cpu", "--num_processes=2", "--num_machines=1",
-                           "--mixed_precision=no", "--dynamo_backend=no", "-m", "lerobot.scripts.lerobot_train", *args],
-                          capture_output=True, text=True, env=env, timeout=600)
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([str(torchrun), "--standalone", "--nproc_per_node=2", "-m", "lerobot.scripts.lerobot_train",
+                           *args], capture_output=True, text=True, env=env, timeout=600)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out[-5000:]
     assert "Effective batch size: 2 x 2 = 4" in out
+    assert len(losses(out)) == 2
     assert (tmp_path / "ddp/checkpoints/000002/pretrained_model/model.safetensors").is_file()
