@@ -38,6 +38,8 @@ class RT1Config(PreTrainedConfig):
         backbone_padding: ``tf_same`` (Keras' asymmetric stride-2 padding: 9x9 = 81 tokens at 300x300, as
             RT-1) or ``symmetric`` (torchvision's: 10x10 at 300x300, 9x9 at 288x288).
         use_film: condition every MBConv block on the instruction (RT-1) or not (ablation).
+        backbone_stochastic_depth: drop probability of the MBConv residual branches in training (0.2,
+            as the Keras EfficientNet's drop-connect rate).
         random_shift: training augmentation, zero-pad then random-crop by this fraction of (H, W);
             RT-1 pads 20/256 and 50/320 px of its 256x320 frames. (0, 0) disables it.
         use_token_learner: pool each image's grid to ``num_image_tokens`` (RT-1) or feed the whole grid.
@@ -79,6 +81,7 @@ class RT1Config(PreTrainedConfig):
     image_size: tuple[int, int] = (300, 300)
     backbone_padding: str = "tf_same"
     use_film: bool = True
+    backbone_stochastic_depth: float = 0.2
     random_shift: tuple[float, float] = (20 / 256, 50 / 320)
 
     use_token_learner: bool = True

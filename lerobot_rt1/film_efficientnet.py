@@ -69,7 +69,7 @@ def _fold_batchnorm(module: nn.Module) -> nn.Module:
     return module.eval()
 
 
-def build_efficientnet(name: str, weights: str | None) -> nn.Sequential:
+def build_efficientnet(name: str, weights: str | None, stochastic_depth: float = 0.2) -> nn.Sequential:
     """torchvision ``efficientnet_*`` features, optionally with ImageNet weights, with a clear error."""
     if not name.startswith("efficientnet_b"):
         raise ValueError(f"vision_backbone must be a torchvision EfficientNet (efficientnet_b0..b7), got {name!r}")
@@ -78,7 +78,7 @@ def build_efficientnet(name: str, weights: str | None) -> nn.Sequential:
     except AttributeError as e:
         raise ValueError(f"torchvision has no backbone named {name!r}") from e
     try:
-        return builder(weights=weights).features
+        return builder(weights=weights, stochastic_depth_prob=stochastic_depth).features
     except (OSError, RuntimeError, ValueError, KeyError) as e:
         raise RuntimeError(
             f"Could not load the backbone weights {weights!r} for {name!r} ({type(e).__name__}: {e}). "
@@ -99,6 +99,8 @@ class FiLMEfficientNet(nn.Module):
         image_size: (H, W) every frame is resized to before the backbone (RT-1: 300x300).
         padding: ``"tf_same"`` or ``"symmetric"`` (see the module docstring).
         use_film: if False, no FiLM layers are built and the context is ignored.
+        stochastic_depth: per-block drop probability of the MBConv residual branches in training
+            (0.2 in both torchvision and the Keras EfficientNet RT-1 builds on).
     """
 
     def __init__(
@@ -110,11 +112,12 @@ class FiLMEfficientNet(nn.Module):
         image_size: tuple[int, int] = (300, 300),
         padding: str = "tf_same",
         use_film: bool = True,
+        stochastic_depth: float = 0.2,
     ):
         super().__init__()
         if padding not in PADDING_MODES:
             raise ValueError(f"Unknown backbone padding {padding!r}; expected one of {PADDING_MODES}.")
-        features = build_efficientnet(backbone, weights)
+        features = build_efficientnet(backbone, weights, stochastic_depth)
         if padding == "tf_same":
             _use_tf_same_padding(features)
         self.image_size = tuple(image_size)

@@ -64,6 +64,7 @@ class RT1(nn.Module):
             image_size=tuple(config.image_size),
             padding=config.backbone_padding,
             use_film=config.use_film,
+            stochastic_depth=config.backbone_stochastic_depth,
         )
         self.token_learner = (
             TokenLearner(config.dim_model, config.num_image_tokens, config.token_learner_hidden_dim)

@@ -215,20 +215,28 @@ def losses(log: str) -> list[float]:
     return [float(x) for x in re.findall(r"step:\S+ .*?loss:([0-9.]+)", log)]
 
 
+def resume_from_step_2(run: Path) -> str:
+    shutil.rmtree(run / "checkpoints/000004")
+    (run / "checkpoints/last").unlink()
+    (run / "checkpoints/last").symlink_to("000002")
+    config = run / "checkpoints/000002/pretrained_model/train_config.json"
+    return lerobot_cli("lerobot-train", f"--config_path={config}", "--resume=true")
+
+
 @pytest.mark.slow
 def test_same_seed_same_losses_and_resume_matches_uninterrupted(tmp_path):
     make_dataset(tmp_path / "ds", n_episodes=2, episode_length=8)
     first = losses(lerobot_cli("lerobot-train", *train_args(tmp_path / "ds", tmp_path / "a", steps=4, save_freq=2)))
     second = losses(lerobot_cli("lerobot-train", *train_args(tmp_path / "ds", tmp_path / "b", steps=4, save_freq=2)))
     assert len(first) == 4 and first == second
-    # Resume "a" from its step-2 checkpoint: steps 3 and 4 must repeat the uninterrupted run.
-    shutil.rmtree(tmp_path / "a/checkpoints/000004")
-    (tmp_path / "a/checkpoints/last").unlink()
-    (tmp_path / "a/checkpoints/last").symlink_to("000002")
-    config = tmp_path / "a/checkpoints/000002/pretrained_model/train_config.json"
-    log = lerobot_cli("lerobot-train", f"--config_path={config}", "--resume=true")
-    resumed = losses(log)
+    # Without random layers (dropout, stochastic depth, random shift) the resumed steps 3-4 are exactly
+    # the uninterrupted run's: weights, optimizer state and data order are restored.
+    no_noise = ["--policy.dropout=0", "--policy.backbone_stochastic_depth=0", "--policy.random_shift=[0,0]"]
+    exact = losses(lerobot_cli("lerobot-train", *train_args(tmp_path / "ds", tmp_path / "c", steps=4, save_freq=2),
+                               *no_noise))
+    log = resume_from_step_2(tmp_path / "c")
     assert re.findall(r"step:(\d+) smpl", log) == ["3", "4"]
-    # Weights, optimizer, RNG and data order are restored, so steps 3-4 track the uninterrupted run;
-    # they are not bit-identical (a fresh start would be ~0.3 higher at this point).
-    assert resumed == pytest.approx(first[2:], abs=0.05)
+    assert losses(log) == exact[2:]
+    # With them, the resumed masks differ (LeRobot recreates the DataLoader iterator on resume, which
+    # draws one more number from the restored RNG), so steps 3-4 only track the uninterrupted run.
+    assert losses(resume_from_step_2(tmp_path / "a")) == pytest.approx(first[2:], abs=0.1)
