@@ -100,8 +100,10 @@ def instruction_swap(checkpoint: Path, task: str, instruction: str, episodes: in
     return successes / episodes
 
 
-def losses(log: Path) -> list[tuple[int, float]]:
-    return [(int(s), float(v)) for s, v in re.findall(r"step:(\d+) .*?loss:([0-9.]+)", log.read_text())]
+def losses(log: Path, log_freq: int) -> list[tuple[int, float]]:
+    """(step, loss) of each training log line (LeRobot prints steps >= 1000 as "1K", so count lines)."""
+    values = re.findall(r"step:\S+ smpl:\S+ .*?loss:([0-9.]+)", log.read_text())
+    return [((i + 1) * log_freq, float(v)) for i, v in enumerate(values)]
 
 
 def write_results(results: dict, out: Path, results_dir: Path) -> None:
@@ -184,7 +186,7 @@ def main() -> None:
         checkpoint = args.out / name / "checkpoints/last/pretrained_model"
         results[name] = {
             "train_wall_s": round(wall, 1),
-            "loss_curve": losses(args.out / f"{name}_train.log"),
+            "loss_curve": losses(args.out / f"{name}_train.log", min(25, args.steps)),
             "loss_name": "token cross-entropy" if name == "rt1" else "L1 + KL",
             "eval": {t: evaluate(checkpoint, t, args.out / f"eval_{name}_{t}", args.eval_episodes,
                                  args.eval_length, eval_seed) for t in args.tasks},
