@@ -345,6 +345,10 @@ class RT1Policy(PreTrainedPolicy):
         """
         first_camera = batch[next(iter(self.config.image_features))] if self.config.image_features else None
         if first_camera is not None and first_camera.dim() == 5:
+            if self.config.autoregressive:
+                raise NotImplementedError(
+                    "The autoregressive ablation decodes from its own past actions: use select_action step by step."
+                )
             batch = self._pad_history(batch)
             frames = self.model.encode_frames(
                 self._images(batch, time_axis=True), self._instruction(batch), self._state(batch, True)
