@@ -131,7 +131,7 @@ class FiLMEfficientNet(nn.Module):
             self.proj_film = FiLM(context_dim, out_dim)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
-        self._folded: tuple[tuple[int, ...], nn.Module, nn.ModuleList, nn.Module] | None = None
+        self._folded: tuple[tuple[tuple[int, int], ...], nn.Module, nn.ModuleList, nn.Module] | None = None
 
     def _backbone(self) -> tuple[nn.Module, nn.ModuleList, nn.Module]:
         """The stem, blocks and top to run: the trained modules, or, for gradient-free evaluation,
@@ -140,7 +140,10 @@ class FiLMEfficientNet(nn.Module):
         if self.training or torch.is_grad_enabled():
             return self.stem, self.blocks, self.top
         parts = (self.stem, self.blocks, self.top)
-        version = tuple(t._version for part in parts for t in (*part.parameters(), *part.buffers()))
+        # Storage and version of every tensor: a moved (``.to``), reloaded or updated weight is seen.
+        version = tuple(
+            (t.data_ptr(), t._version) for part in parts for t in (*part.parameters(), *part.buffers())
+        )
         if self._folded is None or self._folded[0] != version:
             self._folded = (version, *(_fold_batchnorm(copy.deepcopy(part)) for part in parts))
         return self._folded[1:]

@@ -197,7 +197,6 @@ class RT1Policy(PreTrainedPolicy):
     def __init__(self, config: RT1Config, **kwargs):
         super().__init__(config)
         config.validate_features()
-        self.config = config
         self.model = RT1(config)
         self.action_tokenizer = ActionTokenizer(
             config.action_dim, config.num_bins, config.discrete_actions, config.action_binning

@@ -79,3 +79,14 @@ def test_batchnorm_folding_at_inference_matches_and_follows_weight_changes():
     with torch.enable_grad():
         torch.testing.assert_close(changed, enc(images, context), rtol=1e-4, atol=1e-5 * reference.abs().max().item())
     assert (changed - folded).abs().max() > 0.1 * folded.abs().max()
+
+
+def test_folded_copy_follows_a_move_to_new_storage():
+    enc = FiLMEfficientNet("efficientnet_b0", out_dim=8, image_size=(32, 32)).eval()
+    images, context = torch.rand(1, 3, 32, 32), torch.randn(1, 512)
+    with torch.no_grad():
+        enc(images, context)
+        first = enc._folded
+        enc.to(torch.float64)  # new tensors whose version counters restart at 0
+        out = enc(images.double(), context.double())
+    assert enc._folded is not first and out.dtype == torch.float64
