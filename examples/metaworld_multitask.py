@@ -39,9 +39,32 @@ def cli(name: str, *args: str, log: Path) -> float:
     return time.time() - start
 
 
+def trained_steps(out: Path) -> int:
+    """Steps of the newest checkpoint under ``out`` (0 when there is none)."""
+    state = out / "checkpoints/last/training_state/training_step.json"
+    return json.loads(state.read_text())["step"] if state.exists() else 0
+
+
 def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, seed: int, size: int) -> float:
-    if (out / "checkpoints/last/pretrained_model/model.safetensors").exists():
+    """Train ``policy`` for ``steps``; returns the training wall time in seconds (all legs together).
+
+    A finished run is reused; a run with fewer steps is continued with ``lerobot-train --resume=true``
+    (optimizer, RNG and data order are restored, so it matches one longer run), its log appended.
+    """
+    done = trained_steps(out)
+    if done >= steps:
         return json.loads((out / "wall_s.json").read_text())["wall_s"]
+    if done:
+        log = out.parent / f"{out.name}_train.log"
+        previous = json.loads((out / "wall_s.json").read_text())["wall_s"]
+        config = out / "checkpoints/last/pretrained_model/train_config.json"
+        leg = out.parent / f"{out.name}_train_resume_{done}.log"
+        wall = previous + cli("lerobot-train", f"--config_path={config}", "--resume=true", f"--steps={steps}",
+                              f"--save_freq={steps}", log=leg)
+        with open(log, "a") as f:
+            f.write(leg.read_text())
+        (out / "wall_s.json").write_text(json.dumps({"wall_s": wall, "legs": [previous, wall - previous]}))
+        return wall
     common = [f"--dataset.root={dataset}", f"--steps={steps}", f"--batch_size={batch_size}", f"--save_freq={steps}",
               f"--output_dir={out}", f"--seed={seed}", f"--log_freq={min(25, steps)}"]
     if policy == "rt1":
@@ -57,15 +80,24 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
 
 
 def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, length: int, seed: int) -> dict:
+    """``lerobot-eval`` success rate of ``checkpoint`` in ``task`` (one vectorised batch of up to 10 envs).
+
+    The rollouts are kept as a LeRobotDataset (``--eval.recording=true``) rather than as videos: the video
+    callback renders every env a second time each step, which doubles the cost of a CPU evaluation.
+    """
     info_file = out / "eval_info.json"
     if not info_file.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
-        cli("lerobot-eval", f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=metaworld",
-            f"--env.task={task}", f"--env.episode_length={length}", f"--eval.n_episodes={episodes}",
-            f"--eval.batch_size={min(episodes, 10)}", f"--seed={seed}", f"--output_dir={out}",
-            log=out.parent / f"{out.name}.log")
+        wall = cli("lerobot-eval", f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=metaworld",
+                   f"--env.task={task}", f"--env.episode_length={length}", f"--eval.n_episodes={episodes}",
+                   f"--eval.batch_size={min(episodes, 10)}", "--eval.recording=true", f"--seed={seed}",
+                   f"--output_dir={out}", log=out.parent / f"{out.name}.log")
+        (out / "wall_s.json").write_text(json.dumps({"wall_s": wall}))
     overall = json.loads(info_file.read_text())["overall"]
-    return {"success": overall["pc_success"] / 100, "episodes": overall["n_episodes"]}
+    result = {"success": overall["pc_success"] / 100, "episodes": overall["n_episodes"], "seed": seed}
+    if (out / "wall_s.json").exists():
+        result["wall_s"] = round(json.loads((out / "wall_s.json").read_text())["wall_s"], 1)
+    return result
 
 
 def instruction_swap(checkpoint: Path, task: str, instruction: str, episodes: int, length: int, seed: int) -> float:
@@ -158,7 +190,7 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=TASKS)
     parser.add_argument("--episodes", type=int, default=20, help="demonstrations per task")
     parser.add_argument("--size", type=int, default=96, help="stored frame size (= RT-1 image_size)")
-    parser.add_argument("--steps", type=int, default=1500)
+    parser.add_argument("--steps", type=int, default=4000)
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--eval-length", type=int, default=150,
@@ -188,7 +220,7 @@ def main() -> None:
             "train_wall_s": round(wall, 1),
             "loss_curve": losses(args.out / f"{name}_train.log", min(25, args.steps)),
             "loss_name": "token cross-entropy" if name == "rt1" else "L1 + KL",
-            "eval": {t: evaluate(checkpoint, t, args.out / f"eval_{name}_{t}", args.eval_episodes,
+            "eval": {t: evaluate(checkpoint, t, args.out / f"eval_{name}_{args.steps}_{t}", args.eval_episodes,
                                  args.eval_length, eval_seed) for t in args.tasks},
         }
     if len(args.tasks) > 1:
