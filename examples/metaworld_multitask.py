@@ -82,15 +82,15 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
 def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, length: int, seed: int) -> dict:
     """``lerobot-eval`` success rate of ``checkpoint`` in ``task`` (one vectorised batch of up to 10 envs).
 
-    The rollouts are kept as a LeRobotDataset (``--eval.recording=true``) rather than as videos: the video
-    callback renders every env a second time each step, which doubles the cost of a CPU evaluation.
+    Videos of the episodes land in ``out/videos``. (LeRobot 0.6.1's ``--eval.recording=true``, which would
+    skip the second render per step that the videos cost, drops MetaWorld's ``pixels/top`` camera.)
     """
     info_file = out / "eval_info.json"
     if not info_file.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
         wall = cli("lerobot-eval", f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=metaworld",
                    f"--env.task={task}", f"--env.episode_length={length}", f"--eval.n_episodes={episodes}",
-                   f"--eval.batch_size={min(episodes, 10)}", "--eval.recording=true", f"--seed={seed}",
+                   f"--eval.batch_size={min(episodes, 10)}", f"--seed={seed}",
                    f"--output_dir={out}", log=out.parent / f"{out.name}.log")
         (out / "wall_s.json").write_text(json.dumps({"wall_s": wall}))
     overall = json.loads(info_file.read_text())["overall"]
