@@ -100,8 +100,14 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, length: int,
     return result
 
 
-def instruction_swap(checkpoint: Path, task: str, instruction: str, episodes: int, length: int, seed: int) -> float:
-    """Success of RT-1 in ``task``'s env when told ``instruction`` (LeRobot's env, processors, policy)."""
+def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int], length: int, out: Path) -> dict:
+    """RT-1 in ``task``'s env told ``instruction``, one episode per seed, at most ``length`` steps each.
+
+    LeRobot's own env, processors and policy, one env at a time; kept in ``out`` (JSON) for re-runs.
+    Returns the success rate and the steps each solved episode took.
+    """
+    if out.exists():
+        return json.loads(out.read_text())
     import numpy as np
     import torch
     from lerobot.envs.metaworld import MetaworldEnv
@@ -113,23 +119,29 @@ def instruction_swap(checkpoint: Path, task: str, instruction: str, episodes: in
     policy = RT1Policy.from_pretrained(checkpoint)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
     env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
-    successes = 0
-    for episode in range(episodes):
-        observation, _ = env.reset(seed=seed + episode)
+    solved_in = []
+    start = time.time()
+    for seed in seeds:
+        observation, _ = env.reset(seed=seed)
         policy.reset()
-        for _ in range(length):
+        for step in range(1, length + 1):
             batch = preprocess_observation({k: np.asarray(v)[None] for k, v in observation.items()})
             batch["task"] = [instruction]
             with torch.inference_mode():
                 action = post(policy.select_action(pre(batch)))[0].numpy()
             observation, _, terminated, truncated, info = env.step(action)
             if info.get("is_success"):
-                successes += 1
+                solved_in.append(step)
                 break
             if terminated or truncated:
                 break
     env.close()
-    return successes / episodes
+    result = {"task": task, "instruction": instruction, "seeds": seeds, "max_steps": length,
+              "success": len(solved_in) / len(seeds), "solved_in_steps": solved_in,
+              "wall_s": round(time.time() - start, 1)}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2))
+    return result
 
 
 def losses(log: Path, log_freq: int) -> list[tuple[int, float]]:
@@ -152,10 +164,12 @@ def write_results(results: dict, out: Path, results_dir: Path) -> None:
         rt1, act = results["rt1"]["eval"][task], results["act"]["eval"][task]
         lines.append(f"| {task} | {results['instructions'][task]} | {rt1['success']:.0%} ({rt1['episodes']} ep) | "
                      f"{act['success']:.0%} ({act['episodes']} ep) |")
-    swap = results.get("language_swap")
-    if swap:
-        lines += ["", f"Language check in `{swap['env_task']}`: right instruction {swap['right']:.0%}, "
-                  f"instruction of `{swap['wrong_task']}` {swap['wrong']:.0%} ({swap['episodes']} episodes each)."]
+    swap, seen = results["language_swap"], results["seen_vs_unseen"]
+    lines += ["", f"Language check, RT-1 in `{swap['env_task']}` (at most {swap['right']['max_steps']} steps, "
+              f"{len(swap['right']['seeds'])} unseen seeds): its own instruction {swap['right']['success']:.0%}, "
+              f"the instruction of `{swap['wrong_task']}` {swap['wrong']['success']:.0%}.",
+              "", f"Generalisation, RT-1 in `{seen['task']}` (same loop): the demonstrations' own seeds "
+              f"{seen['seen']['success']:.0%}, unseen seeds {seen['unseen']['success']:.0%}."]
     lines += ["", f"Training: {results['steps']} steps, batch {results['batch_size']}; wall time RT-1 "
               f"{results['rt1']['train_wall_s'] / 60:.1f} min, ACT {results['act']['train_wall_s'] / 60:.1f} min."]
     (results_dir / "results.md").write_text("\n".join(lines) + "\n")
@@ -194,7 +208,7 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--eval-length", type=int, default=150,
-                        help="step cap of the language check (lerobot-eval's MetaWorld episodes are 500 steps)")
+                        help="step cap of the closed-loop checks (lerobot-eval's MetaWorld episodes are 500 steps)")
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--skip-act", action="store_true")
     args = parser.parse_args()
@@ -223,16 +237,29 @@ def main() -> None:
             "eval": {t: evaluate(checkpoint, t, args.out / f"eval_{name}_{args.steps}_{t}", args.eval_episodes,
                                  args.eval_length, eval_seed) for t in args.tasks},
         }
-    if len(args.tasks) > 1:
-        env_task, wrong_task = args.tasks[1], args.tasks[-1]
-        checkpoint = args.out / "rt1/checkpoints/last/pretrained_model"
-        results["language_swap"] = {
-            "env_task": env_task, "wrong_task": wrong_task, "episodes": args.eval_episodes,
-            "right": instruction_swap(checkpoint, env_task, TASK_DESCRIPTIONS[env_task], args.eval_episodes,
-                                      args.eval_length, eval_seed),
-            "wrong": instruction_swap(checkpoint, env_task, TASK_DESCRIPTIONS[wrong_task], args.eval_episodes,
-                                      args.eval_length, eval_seed),
-        }
+    # RT-1 in one task's env, given its own instruction and then another task's (unseen seeds), and
+    # RT-1 on the seeds its demonstrations came from against unseen ones (does it fit, does it generalise?)
+    checkpoint = args.out / "rt1/checkpoints/last/pretrained_model"
+    run = args.out / f"closed_loop_{args.steps}"
+    env_task = args.tasks[1] if len(args.tasks) > 1 else args.tasks[0]
+    wrong_task = args.tasks[-1] if len(args.tasks) > 1 else next(t for t in TASK_DESCRIPTIONS if t != env_task)
+    unseen = list(range(eval_seed, eval_seed + args.eval_episodes))
+    results["language_swap"] = {
+        "env_task": env_task, "wrong_task": wrong_task,
+        "right": closed_loop(checkpoint, env_task, TASK_DESCRIPTIONS[env_task], unseen, args.eval_length,
+                             run / f"{env_task}_right.json"),
+        "wrong": closed_loop(checkpoint, env_task, TASK_DESCRIPTIONS[wrong_task], unseen, args.eval_length,
+                             run / f"{env_task}_wrong.json"),
+    }
+    task = args.tasks[0]
+    seen = results["recording"]["tasks"][task]["seeds"][: args.eval_episodes]
+    results["seen_vs_unseen"] = {
+        "task": task,
+        "seen": closed_loop(checkpoint, task, TASK_DESCRIPTIONS[task], seen, args.eval_length,
+                            run / f"{task}_seen.json"),
+        "unseen": closed_loop(checkpoint, task, TASK_DESCRIPTIONS[task], unseen, args.eval_length,
+                              run / f"{task}_unseen.json"),
+    }
     if args.skip_act:
         results["act"] = {"train_wall_s": 0.0, "loss_curve": [], "loss_name": "-",
                           "eval": {t: {"success": float("nan"), "episodes": 0} for t in args.tasks}}

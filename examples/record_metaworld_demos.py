@@ -46,7 +46,7 @@ def record(root: Path, tasks: list[str], episodes: int, size: int, max_steps: in
     start = time.time()
     for task_index, task in enumerate(tasks):
         env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
-        kept, skipped, lengths = 0, 0, []
+        kept, skipped, lengths, seeds, skipped_seeds = 0, 0, [], [], []
         bar = tqdm(total=episodes, desc=f"Recording {task}", unit="episode")
         attempt = 0
         while kept < episodes:
@@ -72,17 +72,20 @@ def record(root: Path, tasks: list[str], episodes: int, size: int, max_steps: in
                     break
             if not success:
                 skipped += 1
+                skipped_seeds.append(episode_seed)
                 continue
             for frame in frames:
                 dataset.add_frame(frame)
             dataset.save_episode()
             kept += 1
             lengths.append(len(frames))
+            seeds.append(episode_seed)
             bar.update(1)
         bar.close()
         env.close()
         summary["tasks"][task] = {"description": TASK_DESCRIPTIONS[task], "episodes": kept,
-                                  "expert_failures_skipped": skipped, "mean_length": float(np.mean(lengths))}
+                                  "expert_failures_skipped": skipped, "mean_length": float(np.mean(lengths)),
+                                  "seeds": seeds, "skipped_seeds": skipped_seeds}
     dataset.finalize()
     summary["frames"] = dataset.meta.total_frames
     summary["wall_s"] = round(time.time() - start, 1)

@@ -33,6 +33,14 @@ def test_metaworld_multitask_smoke(tmp_path):
         "--episodes=2", "--size=64", "--steps=2", "--batch-size=2", "--eval-episodes=1", "--eval-length=5")
     results = json.loads((tmp_path / "res/results.json").read_text())
     assert results["recording"]["tasks"]["reach-v3"]["episodes"] == 2
+    assert len(results["recording"]["tasks"]["reach-v3"]["seeds"]) == 2
+    swap, seen = results["language_swap"], results["seen_vs_unseen"]
+    assert swap["env_task"] == "reach-v3" and swap["wrong_task"] != "reach-v3"
+    assert swap["right"]["instruction"] != swap["wrong"]["instruction"]
+    assert seen["seen"]["seeds"] == results["recording"]["tasks"]["reach-v3"]["seeds"][:1]
+    assert seen["unseen"]["seeds"] == [10_000]
+    for check in (swap["right"], swap["wrong"], seen["seen"], seen["unseen"]):
+        assert check["max_steps"] == 5 and 0.0 <= check["success"] <= 1.0
     for name in ("rt1", "act"):
         assert results[name]["eval"]["reach-v3"]["episodes"] == 1
         assert len(results[name]["loss_curve"]) >= 1
