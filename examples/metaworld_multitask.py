@@ -102,6 +102,22 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, length: int,
     return result
 
 
+def first_and_last_frames(videos: Path, out: Path, size: int = 140) -> None:
+    """One JPEG of ``lerobot-eval``'s episode videos: first frames on top, last frames below."""
+    import av
+    import numpy as np
+    from PIL import Image
+
+    columns = []
+    for video in sorted(videos.glob("*/eval_episode_*.mp4"), key=lambda v: int(v.stem.rsplit("_", 1)[1])):
+        with av.open(str(video)) as container:
+            frames = [frame.to_image() for frame in container.decode(video=0)]
+        columns.append(np.concatenate([np.asarray(f.resize((size, size))) for f in (frames[0], frames[-1])]))
+    if columns:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(np.concatenate(columns, axis=1)).save(out, quality=85)
+
+
 def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int], length: int, out: Path) -> dict:
     """RT-1 in ``task``'s env told ``instruction``, one episode per seed, at most ``length`` steps each.
 
@@ -239,6 +255,11 @@ def main() -> None:
             "eval": {t: evaluate(checkpoint, t, args.out / f"eval_{name}_{args.steps}_{t}", args.eval_episodes,
                                  args.eval_length, eval_seed) for t in args.tasks},
         }
+    for name in ("rt1", "act"):
+        for t in args.tasks if name in results else []:
+            frames = args.results / f"frames_{name}_{args.steps}_{t}.jpg"
+            if not frames.exists():
+                first_and_last_frames(args.out / f"eval_{name}_{args.steps}_{t}/videos", frames)
     # RT-1 in one task's env, given its own instruction and then another task's (unseen seeds), and
     # RT-1 on the seeds its demonstrations came from against unseen ones (does it fit, does it generalise?)
     checkpoint = args.out / "rt1/checkpoints/last/pretrained_model"

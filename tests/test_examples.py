@@ -45,6 +45,7 @@ def test_metaworld_multitask_smoke(tmp_path):
         assert results[name]["eval"]["reach-v3"]["episodes"] == 1
         assert len(results[name]["loss_curve"]) >= 1
     assert (tmp_path / "res/results.png").stat().st_size > 1000
+    assert (tmp_path / "res/frames_rt1_2_reach-v3.jpg").stat().st_size > 1000  # first/last eval frames
     assert "| reach-v3 |" in (tmp_path / "res/results.md").read_text()
 
 
