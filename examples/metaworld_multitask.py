@@ -17,6 +17,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import time
@@ -257,9 +258,12 @@ def main() -> None:
         }
     for name in ("rt1", "act"):
         for t in args.tasks if name in results else []:
+            run = args.out / f"eval_{name}_{args.steps}_{t}"
+            (args.results / "eval").mkdir(parents=True, exist_ok=True)  # per-episode successes, rewards, seeds
+            shutil.copy(run / "eval_info.json", args.results / f"eval/{name}_{args.steps}_{t}.json")
             frames = args.results / f"frames_{name}_{args.steps}_{t}.jpg"
             if not frames.exists():
-                first_and_last_frames(args.out / f"eval_{name}_{args.steps}_{t}/videos", frames)
+                first_and_last_frames(run / "videos", frames)
     # RT-1 in one task's env, given its own instruction and then another task's (unseen seeds), and
     # RT-1 on the seeds its demonstrations came from against unseen ones (does it fit, does it generalise?)
     checkpoint = args.out / "rt1/checkpoints/last/pretrained_model"
