@@ -83,7 +83,11 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
 
 
 def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, length: int, seed: int) -> dict:
-    """``lerobot-eval`` success rate of ``checkpoint`` in ``task`` (one vectorised batch of up to 10 envs).
+    """``lerobot-eval`` success rate of ``checkpoint`` in ``task``, one episode after another (seed, seed + 1, ...).
+
+    One env at a time (``--eval.batch_size=1``): a vectorised batch steps (and renders) every env until the
+    slowest episode ends, so one failure costs 500 steps x batch size; one at a time, each episode stops
+    when it is solved. The episodes, seeds and success rate are the same either way.
 
     Videos of the episodes land in ``out/videos``. (LeRobot 0.6.1's ``--eval.recording=true``, which would
     skip the second render per step that the videos cost, drops MetaWorld's ``pixels/top`` camera.)
@@ -93,7 +97,7 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, length: int,
         out.parent.mkdir(parents=True, exist_ok=True)
         wall = cli("lerobot-eval", f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=metaworld",
                    f"--env.task={task}", f"--env.episode_length={length}", f"--eval.n_episodes={episodes}",
-                   f"--eval.batch_size={min(episodes, 10)}", f"--seed={seed}",
+                   "--eval.batch_size=1", f"--seed={seed}",
                    f"--output_dir={out}", log=out.parent / f"{out.name}.log")
         (out / "wall_s.json").write_text(json.dumps({"wall_s": wall}))
     overall = json.loads(info_file.read_text())["overall"]
