@@ -70,12 +70,14 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
               f"--output_dir={out}", f"--seed={seed}", f"--log_freq={min(25, steps)}"]
     if policy == "rt1":
         args = [f"--config_path={REPO / 'configs/metaworld_cpu.json'}", f"--policy.image_size=[{size},{size}]", *common]
-    else:  # LeRobot's ACT: short chunks for 50-80-step episodes, no ImageNet download (as RT-1), and a
-        # learning rate for a short schedule (10x its 1e-5 default, which is meant for ~100k steps)
+    else:  # LeRobot's ACT, sized for a CPU as RT-1 is: ResNet-18 as usual, transformer width 256 / feed-forward
+        # 1024 instead of 512 / 3200 (~2.5x faster steps); chunks of 20 for 50-80-step episodes; no ImageNet
+        # download (as RT-1); lr for a short schedule (10x its 1e-5 default, which is meant for ~100k steps)
         args = ["--policy.type=act", f"--dataset.repo_id=local/{dataset.name}", "--dataset.video_backend=pyav",
                 "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.pretrained_backbone_weights=null",
-                "--policy.chunk_size=20", "--policy.n_action_steps=20", "--policy.optimizer_lr=1e-4",
-                "--policy.optimizer_lr_backbone=1e-4", "--num_workers=1", *common]
+                "--policy.chunk_size=20", "--policy.n_action_steps=20", "--policy.dim_model=256",
+                "--policy.dim_feedforward=1024", "--policy.optimizer_lr=1e-4", "--policy.optimizer_lr_backbone=1e-4",
+                "--num_workers=1", *common]
     out.parent.mkdir(parents=True, exist_ok=True)
     wall = cli("lerobot-train", *args, log=out.parent / f"{out.name}_train.log")
     (out / "wall_s.json").write_text(json.dumps({"wall_s": wall}))
