@@ -201,10 +201,13 @@ def write_results(results: dict, out: Path, results_dir: Path) -> None:
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
     x = range(len(tasks))
-    ax1.bar([i - 0.2 for i in x], [results["rt1"]["eval"][t]["success"] for t in tasks], 0.4, label="RT-1")
-    ax1.bar([i + 0.2 for i in x], [results["act"]["eval"][t]["success"] for t in tasks], 0.4, label="ACT")
+    for name, label, shift in (("rt1", "RT-1", -0.2), ("act", "ACT", 0.2)):
+        evals = [results[name]["eval"][t] for t in tasks]
+        bars = ax1.bar([i + shift for i in x], [e["success"] for e in evals], 0.4, label=label)
+        ax1.bar_label(bars, [f"{round(e['success'] * e['episodes'])}/{e['episodes']}" if e["episodes"] else "-"
+                             for e in evals])
     ax1.set_xticks(list(x), tasks, rotation=10)
-    ax1.set_ylim(0, 1)
+    ax1.set_ylim(0, 1.12)
     ax1.set_ylabel("success rate")
     ax1.legend()
     ax1.set_title("lerobot-eval success per task")
