@@ -207,9 +207,9 @@ def write_results(results: dict, out: Path, results_dir: Path) -> None:
         ax1.bar_label(bars, [f"{round(e['success'] * e['episodes'])}/{e['episodes']}" if e["episodes"] else "-"
                              for e in evals])
     ax1.set_xticks(list(x), tasks, rotation=10)
-    ax1.set_ylim(0, 1.12)
+    ax1.set_ylim(0, 1.25)
     ax1.set_ylabel("success rate")
-    ax1.legend()
+    ax1.legend(loc="upper center", ncol=2)
     ax1.set_title("lerobot-eval success per task")
     for name in ("rt1", "act"):
         curve = results[name]["loss_curve"]
