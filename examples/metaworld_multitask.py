@@ -268,7 +268,7 @@ def main() -> None:
     for name in ("rt1", "act"):
         for t in args.tasks if name in results else []:
             run = args.out / f"eval_{name}_{args.steps}_{t}"
-            (args.results / "eval").mkdir(parents=True, exist_ok=True)  # per-episode successes, rewards, seeds
+            (args.results / "eval").mkdir(parents=True, exist_ok=True)  # per-episode successes and rewards
             shutil.copy(run / "eval_info.json", args.results / f"eval/{name}_{args.steps}_{t}.json")
             frames = args.results / f"frames_{name}_{args.steps}_{t}.jpg"
             if not frames.exists():
