@@ -50,7 +50,8 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
     """Train ``policy`` for ``steps``; returns the training wall time in seconds (all legs together).
 
     A finished run is reused; a run with fewer steps is continued with ``lerobot-train --resume=true``
-    (optimizer, RNG and data order are restored, so it matches one longer run), its log appended.
+    (weights, optimizer, RNG and data order restored; only dropout-type masks differ from one longer run),
+    its log appended.
     """
     done = trained_steps(out)
     if done >= steps:
@@ -128,11 +129,14 @@ def first_and_last_frames(videos: Path, out: Path, size: int = 140) -> None:
 def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int], length: int, out: Path) -> dict:
     """RT-1 in ``task``'s env told ``instruction``, one episode per seed, at most ``length`` steps each.
 
-    LeRobot's own env, processors and policy, one env at a time; kept in ``out`` (JSON) for re-runs.
-    Returns the success rate and the steps each solved episode took.
+    LeRobot's own env, processors and policy, one env at a time; kept in ``out`` (JSON) and reused by a
+    re-run with the same instruction, seeds and step cap. Returns the success rate and the steps each
+    solved episode took.
     """
     if out.exists():
-        return json.loads(out.read_text())
+        kept = json.loads(out.read_text())
+        if (kept["instruction"], kept["seeds"], kept["max_steps"]) == (instruction, seeds, length):
+            return kept
     import numpy as np
     import torch
     from lerobot.envs.metaworld import MetaworldEnv
@@ -265,10 +269,10 @@ def main() -> None:
             "eval": {t: evaluate(checkpoint, t, args.out / f"eval_{name}_{args.steps}_{t}", args.eval_episodes,
                                  args.eval_length, eval_seed) for t in args.tasks},
         }
+    (args.results / "eval").mkdir(parents=True, exist_ok=True)  # per-episode successes and rewards
     for name in ("rt1", "act"):
         for t in args.tasks if name in results else []:
             run = args.out / f"eval_{name}_{args.steps}_{t}"
-            (args.results / "eval").mkdir(parents=True, exist_ok=True)  # per-episode successes and rewards
             shutil.copy(run / "eval_info.json", args.results / f"eval/{name}_{args.steps}_{t}.json")
             frames = args.results / f"frames_{name}_{args.steps}_{t}.jpg"
             if not frames.exists():
