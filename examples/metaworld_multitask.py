@@ -119,8 +119,12 @@ def first_and_last_frames(videos: Path, out: Path, size: int = 140) -> None:
     columns = []
     for video in sorted(videos.glob("*/eval_episode_*.mp4"), key=lambda v: int(v.stem.rsplit("_", 1)[1])):
         with av.open(str(video)) as container:
-            frames = [frame.to_image() for frame in container.decode(video=0)]
-        columns.append(np.concatenate([np.asarray(f.resize((size, size))) for f in (frames[0], frames[-1])]))
+            first = last = None
+            for frame in container.decode(video=0):  # keeps two frames, not the whole 500-step episode
+                if first is None:
+                    first = frame
+                last = frame
+        columns.append(np.concatenate([np.asarray(f.to_image().resize((size, size))) for f in (first, last)]))
     if columns:
         out.parent.mkdir(parents=True, exist_ok=True)
         Image.fromarray(np.concatenate(columns, axis=1)).save(out, quality=85)
@@ -270,13 +274,13 @@ def main() -> None:
                                  args.eval_length, eval_seed) for t in args.tasks},
         }
     (args.results / "eval").mkdir(parents=True, exist_ok=True)  # per-episode successes and rewards
-    for name in ("rt1", "act"):
-        for t in args.tasks if name in results else []:
+    for name in [n for n in ("rt1", "act") if n in results]:
+        for t in args.tasks:
             run = args.out / f"eval_{name}_{args.steps}_{t}"
             shutil.copy(run / "eval_info.json", args.results / f"eval/{name}_{args.steps}_{t}.json")
             frames = args.results / f"frames_{name}_{args.steps}_{t}.jpg"
-            if not frames.exists():
-                first_and_last_frames(run / "videos", frames)
+            if not frames.exists() or frames.stat().st_mtime < (run / "eval_info.json").stat().st_mtime:
+                first_and_last_frames(run / "videos", frames)  # (re)made when its evaluation is newer
     # RT-1 in one task's env, given its own instruction and then another task's (unseen seeds), and
     # RT-1 on the seeds its demonstrations came from against unseen ones (does it fit, does it generalise?)
     checkpoint = args.out / "rt1/checkpoints/last/pretrained_model"
