@@ -23,6 +23,8 @@ import sys
 import time
 from pathlib import Path
 
+from lerobot_rt1 import scheduling
+
 REPO = Path(__file__).resolve().parents[1]
 TASKS = ["reach-v3", "button-press-topdown-v3", "drawer-close-v3"]
 
@@ -34,7 +36,7 @@ def cli(name: str, *args: str, log: Path) -> float:
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     start = time.time()
     with open(log, "w") as f:
-        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
+        proc = scheduling.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
     if proc.returncode != 0:
         raise SystemExit(f"{name} failed; see {log}:\n{log.read_text()[-3000:]}")
     return time.time() - start

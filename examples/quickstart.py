@@ -13,12 +13,13 @@ import argparse
 import json
 import os
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 from record_pusht_demos import record
+
+from lerobot_rt1 import scheduling
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -26,7 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 def run(cmd: list[str]) -> None:
     print("\n$ " + " ".join(cmd), flush=True)
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    subprocess.run(cmd, check=True, env=env)
+    scheduling.run(cmd, check=True, env=env)  # at the normal class, whatever the recorder left
 
 
 def main() -> None:

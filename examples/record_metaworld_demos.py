@@ -24,6 +24,8 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.envs.metaworld import TASK_DESCRIPTIONS, MetaworldEnv
 from tqdm import tqdm
 
+from lerobot_rt1.scheduling import preserve_scheduling
+
 FPS = 80  # LeRobot's MetaworldEnv config
 
 
@@ -76,7 +78,8 @@ def record(root: Path, tasks: list[str], episodes: int, size: int, max_steps: in
                 continue
             for frame in frames:
                 dataset.add_frame(frame)
-            dataset.save_episode()
+            with preserve_scheduling():  # a video encoder may leave this thread real-time (as root)
+                dataset.save_episode()
             kept += 1
             lengths.append(len(frames))
             seeds.append(episode_seed)
@@ -86,7 +89,8 @@ def record(root: Path, tasks: list[str], episodes: int, size: int, max_steps: in
         summary["tasks"][task] = {"description": TASK_DESCRIPTIONS[task], "episodes": kept,
                                   "expert_failures_skipped": skipped, "mean_length": float(np.mean(lengths)),
                                   "seeds": seeds, "skipped_seeds": skipped_seeds}
-    dataset.finalize()
+    with preserve_scheduling():
+        dataset.finalize()
     summary["frames"] = dataset.meta.total_frames
     summary["wall_s"] = round(time.time() - start, 1)
     (root / "recording_summary.json").write_text(json.dumps(summary, indent=2))

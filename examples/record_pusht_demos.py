@@ -20,6 +20,8 @@ from lerobot.envs.configs import PushtEnv
 from pusht_expert import PushTExpert
 from tqdm import tqdm
 
+from lerobot_rt1.scheduling import preserve_scheduling
+
 
 def eval_task_string(env: gym.Env) -> str:
     """The instruction `lerobot-eval` gives a policy for this env (PushT has none: the empty string)."""
@@ -61,9 +63,11 @@ def record(
             best = max(best, float(reward))
             if terminated or truncated:
                 break
-        dataset.save_episode()
+        with preserve_scheduling():  # the video encoder may leave this thread real-time (as root)
+            dataset.save_episode()
         coverage.append(best)
-    dataset.finalize()
+    with preserve_scheduling():
+        dataset.finalize()
     env.close()
     print(f"Recorded {episodes} episodes ({dataset.meta.total_frames} frames) to {root}; "
           f"expert's mean max coverage {np.mean(coverage):.2f} (seeds {seed}..{seed + episodes - 1})")

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from lerobot.policies.factory import make_pre_post_processors
 
 from lerobot_rt1 import RT1Policy
 from lerobot_rt1.instruction_embedding import shared_embedder
+from lerobot_rt1.scheduling import preserve_scheduling, run
 
 INSTRUCTIONS = ["pick coke can", "open middle drawer", "move blue chip near sponge"]
 ACTION_NAMES = ["mode", "world_x", "world_y", "world_z", "roll", "pitch", "yaw", "gripper",
@@ -63,8 +63,10 @@ def build(root: Path, episodes: int, length: int, seed: int) -> None:
             action[7] = 1.0 if i > length // 2 else -1.0  # close the gripper half-way
             dataset.add_frame({"observation.images.image": frame, "observation.language_embedding": embeddings[task],
                                "action": action, "task": INSTRUCTIONS[task]})
-        dataset.save_episode()
-    dataset.finalize()
+        with preserve_scheduling():
+            dataset.save_episode()
+    with preserve_scheduling():
+        dataset.finalize()
 
 
 def offline_eval(checkpoint: Path, root: Path) -> dict:
@@ -99,7 +101,7 @@ def main() -> None:
         raise SystemExit(f"{args.out} exists; choose another --out")
     build(args.out / "dataset", args.episodes, args.length, seed=0)
     print(f"Built {args.episodes} episodes in {args.out / 'dataset'}", flush=True)
-    subprocess.run([
+    run([
         str(Path(sys.executable).parent / "lerobot-train"), "--policy.type=rt1",
         "--dataset.repo_id=local/rt1_contract", f"--dataset.root={args.out / 'dataset'}",
         "--policy.device=cpu", "--policy.push_to_hub=false", *TINY,

@@ -2,6 +2,22 @@ import os
 import sys
 from pathlib import Path
 
-os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")  # before anything imports huggingface_hub
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(Path(__file__).parent))
+
+import pytest  # noqa: E402
+
+from lerobot_rt1.scheduling import current_scheduling  # noqa: E402
+
+AT_START = current_scheduling()
+
+
+@pytest.fixture(autouse=True)
+def _no_realtime_leak():
+    """No test (or fixture) may leave the test process at another scheduling class than it started
+    with: as root, LeRobot's video encoder switches its thread to SCHED_FIFO, and every helper that
+    writes videos must undo that."""
+    yield
+    now = current_scheduling()
+    assert now == AT_START, f"the test process's (policy, priority) changed from {AT_START} to {now}"

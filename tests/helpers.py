@@ -8,6 +8,7 @@ import numpy as np
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_rt1 import RT1Config
+from lerobot_rt1.scheduling import preserve_scheduling, run
 
 TASKS = ("push the block to the left", "push the block to the right")
 
@@ -88,20 +89,21 @@ def make_dataset(
                 frame["observation.state"] = rng.standard_normal(state_dim).astype(np.float32)
             frame["task"] = task
             dataset.add_frame(frame)
-        dataset.save_episode()
-    dataset.finalize()
+        with preserve_scheduling():
+            dataset.save_episode()
+    with preserve_scheduling():
+        dataset.finalize()
     return dataset
 
 
 def lerobot_cli(name: str, *args: str, cwd: Path | None = None, timeout: int = 600) -> str:
     """Run a LeRobot console script (``lerobot-train``, ``lerobot-eval``) in a subprocess, offline."""
     import os
-    import subprocess
     import sys
 
     exe = Path(sys.executable).parent / name
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", "TOKENIZERS_PARALLELISM": "false"}
-    proc = subprocess.run(
+    proc = run(
         [str(exe), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
     )
     out = proc.stdout + proc.stderr

@@ -178,13 +178,14 @@ def test_ddp_two_processes(trained, tmp_path):
     accelerate 1.16, so the two ranks are started with torchrun, which Accelerate picks up.
     """
     import os
-    import subprocess
+
+    from lerobot_rt1 import scheduling
 
     root, _ = trained
     torchrun = Path(sys.executable).parent / "torchrun"
     args = train_args(root / "ds", tmp_path / "ddp", steps=2, batch_size=2)
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([str(torchrun), "--standalone", "--nproc_per_node=2", "-m", "lerobot.scripts.lerobot_train",
+    proc = scheduling.run([str(torchrun), "--standalone", "--nproc_per_node=2", "-m", "lerobot.scripts.lerobot_train",
                            *args], capture_output=True, text=True, env=env, timeout=600)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out[-5000:]

@@ -1,18 +1,19 @@
 """The examples run as documented (CI-sized arguments)."""
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from lerobot_rt1 import scheduling
 
 pytestmark = pytest.mark.slow
 EXAMPLES = Path(__file__).parents[1] / "examples"
 
 
 def run(script: str, *args: str, timeout: int = 900) -> str:
-    proc = subprocess.run([sys.executable, str(EXAMPLES / script), *args], capture_output=True, text=True,
+    proc = scheduling.run([sys.executable, str(EXAMPLES / script), *args], capture_output=True, text=True,
                           timeout=timeout, env={**__import__("os").environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"})
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out[-5000:]
