@@ -15,31 +15,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import re
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
 
-from lerobot_rt1 import scheduling
+from study_helpers import cli, first_and_last_frames, losses
 
 REPO = Path(__file__).resolve().parents[1]
 TASKS = ["reach-v3", "button-press-topdown-v3", "drawer-close-v3"]
-
-
-def cli(name: str, *args: str, log: Path) -> float:
-    """Run a LeRobot command line, teeing its output to ``log``; returns its wall time."""
-    cmd = [str(Path(sys.executable).parent / name), *args]
-    print("$ " + " ".join(cmd), flush=True)
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    start = time.time()
-    with open(log, "w") as f:
-        proc = scheduling.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
-    if proc.returncode != 0:
-        raise SystemExit(f"{name} failed; see {log}:\n{log.read_text()[-3000:]}")
-    return time.time() - start
 
 
 def trained_steps(out: Path) -> int:
@@ -112,26 +96,6 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, length: int,
     return result
 
 
-def first_and_last_frames(videos: Path, out: Path, size: int = 140) -> None:
-    """One JPEG of ``lerobot-eval``'s episode videos: first frames on top, last frames below."""
-    import av
-    import numpy as np
-    from PIL import Image
-
-    columns = []
-    for video in sorted(videos.glob("*/eval_episode_*.mp4"), key=lambda v: int(v.stem.rsplit("_", 1)[1])):
-        with av.open(str(video)) as container:
-            first = last = None
-            for frame in container.decode(video=0):  # keeps two frames, not the whole 500-step episode
-                if first is None:
-                    first = frame
-                last = frame
-        columns.append(np.concatenate([np.asarray(f.to_image().resize((size, size))) for f in (first, last)]))
-    if columns:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        Image.fromarray(np.concatenate(columns, axis=1)).save(out, quality=85)
-
-
 def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int], length: int, out: Path) -> dict:
     """RT-1 in ``task``'s env told ``instruction``, one episode per seed, at most ``length`` steps each.
 
@@ -177,12 +141,6 @@ def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int],
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
     return result
-
-
-def losses(log: Path, log_freq: int) -> list[tuple[int, float]]:
-    """(step, loss) of each training log line (LeRobot prints steps >= 1000 as "1K", so count lines)."""
-    values = re.findall(r"step:\S+ smpl:\S+ .*?loss:([0-9.]+)", log.read_text())
-    return [((i + 1) * log_freq, float(v)) for i, v in enumerate(values)]
 
 
 def write_results(results: dict, out: Path, results_dir: Path) -> None:

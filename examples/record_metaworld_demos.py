@@ -36,7 +36,8 @@ def resize(frame: np.ndarray, size: int) -> np.ndarray:
     return (x[0].permute(1, 2, 0) * 255).round().clamp(0, 255).byte().numpy()
 
 
-def record(root: Path, tasks: list[str], episodes: int, size: int, max_steps: int, seed: int) -> dict:
+def record(root: Path, tasks: list[str], episodes: int, size: int, max_steps: int, seed: int,
+           verbose: bool = True) -> dict:
     features = {
         "observation.image": {"dtype": "image", "shape": (size, size, 3), "names": ["height", "width", "channels"]},
         "observation.state": {"dtype": "float32", "shape": (4,), "names": None},
@@ -94,7 +95,8 @@ def record(root: Path, tasks: list[str], episodes: int, size: int, max_steps: in
     summary["frames"] = dataset.meta.total_frames
     summary["wall_s"] = round(time.time() - start, 1)
     (root / "recording_summary.json").write_text(json.dumps(summary, indent=2))
-    print(json.dumps(summary, indent=2))
+    if verbose:
+        print(json.dumps(summary, indent=2))
     return summary
 
 

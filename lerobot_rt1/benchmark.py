@@ -8,7 +8,9 @@ median (and p90) over repeats after warm-up; every ratio compares figures from t
 from __future__ import annotations
 
 import argparse
+import copy
 import json
+import math
 import platform
 import resource
 import statistics
@@ -23,8 +25,10 @@ from lerobot_rt1.configuration_rt1 import RT1Config
 from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION, RT1Policy
 
 CAM = "observation.images.cam"
-CPU_SIZED = dict(vision_backbone="efficientnet_b0", image_size=(64, 64), num_image_tokens=4, dim_model=128,
-                 num_layers=2, num_heads=4, head_dim=32)
+# configs/metaworld_cpu.json: RT-1 sized for a CPU, trained at batch 16 on 96x96 frames, 4-d actions.
+METAWORLD_CPU = dict(vision_backbone="efficientnet_b0", image_size=(96, 96), n_obs_steps=3, num_image_tokens=8,
+                     dim_model=128, num_layers=4, num_heads=4, head_dim=32, dropout=0.1, optimizer_lr=3e-4)
+MW_HW = (96, 96)
 
 
 def _config(device: str, action_dim: int, image_hw: tuple[int, int], **overrides) -> RT1Config:
@@ -107,7 +111,10 @@ def _episode_latency(
     return times, floor_times
 
 
-def _train_step(config: RT1Config, batch_size: int, repeats: int, device: str, hw) -> dict[str, float]:
+def _train_setup(config: RT1Config, batch_size: int, device: str, hw) -> tuple[Callable[[], float], torch.nn.Module]:
+    """One LeRobot-like training step (autocast as ``lerobot-train`` sets it from ``config.dtype``,
+    float32 loss, grad clipping, Adam) on a fixed random batch; returns it and the policy."""
+    torch.manual_seed(0)
     policy = RT1Policy(config).to(device).train()
     optimizer = config.get_optimizer_preset().build(policy.parameters())
     t, a = config.n_obs_steps, config.action_dim
@@ -117,21 +124,184 @@ def _train_step(config: RT1Config, batch_size: int, repeats: int, device: str, h
         "action.tokens": torch.randint(0, config.num_bins, (batch_size, t, a), device=device),
         "action_is_pad": torch.zeros(batch_size, t, dtype=torch.bool, device=device),
     }
-    amp = device.startswith("cuda") and config.use_amp
+    amp_dtype = {"bfloat16": torch.bfloat16, "float16": torch.float16}.get(config.dtype)
+    device_type = torch.device(device).type
 
-    def step():
-        with torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=amp):
+    def step() -> float:
+        with torch.autocast(device_type=device_type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None):
             loss, _ = policy.forward(batch)
         loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), config.optimizer_grad_clip_norm)
         optimizer.step()
         optimizer.zero_grad(set_to_none=True)
+        return loss.item()
 
-    times = _times_ms(step, repeats, warmup=2, device=device)
-    median = statistics.median(times)
-    return {"step_ms": round(median, 1), "samples_per_s": round(batch_size / median * 1e3, 2), "batch_size": batch_size}
+    return step, policy
 
 
-def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: int) -> dict:
+def _train_compare(variants: dict[str, RT1Config], batch_size: int, repeats: int, device: str, hw) -> dict:
+    """Step time of each variant, their steps interleaved (A, B, A, B, ...) so that all see the same
+    machine load; the first step of each (compilation, allocator warm-up) is reported on its own."""
+    steps, first, times = {}, {}, {name: [] for name in variants}
+    for name, config in variants.items():
+        steps[name], _ = _train_setup(config, batch_size, device, hw)
+        start = time.perf_counter()
+        steps[name]()
+        _sync(device)
+        first[name] = round(time.perf_counter() - start, 2)
+        steps[name]()
+    for _ in range(repeats):
+        for name in variants:
+            _sync(device)
+            start = time.perf_counter()
+            steps[name]()
+            _sync(device)
+            times[name].append((time.perf_counter() - start) * 1e3)
+    rows = {}
+    for name in variants:
+        median = statistics.median(times[name])
+        rows[name] = {"step_ms": round(median, 1), "samples_per_s": round(batch_size / median * 1e3, 2),
+                      "first_step_s": first[name]}
+    base = rows[next(iter(variants))]["step_ms"]
+    for name in variants:
+        rows[name]["speedup"] = round(base / rows[name]["step_ms"], 2)
+    return {"batch_size": batch_size, **rows}
+
+
+def _loss_curve_match(config: RT1Config, batch_size: int, steps: int, device: str, hw) -> dict:
+    """Loss of float32 and bfloat16-autocast training from the same weights and batch, step by step."""
+    curves = {}
+    for name, amp in (("fp32", False), ("bf16_amp", True)):
+        step, _ = _train_setup(_copy(config, use_amp=amp), batch_size, device, hw)
+        curves[name] = [round(step(), 4) for _ in range(steps)]
+    gap = max(abs(a - b) / a for a, b in zip(curves["fp32"], curves["bf16_amp"], strict=True))
+    return {"steps": steps, **curves, "max_relative_gap": round(gap, 4)}
+
+
+def _copy(config: RT1Config, **changes) -> RT1Config:
+    new = copy.deepcopy(config)
+    for key, value in changes.items():
+        setattr(new, key, value)
+    return new
+
+
+OP_GROUPS = (
+    ("depthwise conv", lambda name, shapes: "conv" in name and _depthwise(shapes)),
+    ("other conv", lambda name, shapes: "conv" in name),
+    ("batch norm", lambda name, shapes: "batch_norm" in name),
+    ("SiLU", lambda name, shapes: "silu" in name),
+    ("matmul (FiLM, TokenLearner, attention, feed-forward)",
+     lambda name, shapes: any(k in name for k in ("mm", "addmm", "linear", "attention", "bmm", "softmax"))),
+    ("casts and copies", lambda name, shapes: any(k in name for k in ("copy_", "_to_copy", "contiguous"))),
+    ("optimizer and grad clipping", lambda name, shapes: any(k in name for k in ("lerp", "addcdiv", "sqrt", "norm",
+                                                                                  "_foreach", "addcmul_"))),
+)
+
+
+def _depthwise(shapes) -> bool:
+    # convolution (input, weight, ...) / convolution_backward (grad, input, weight, ...): weight (C, 1, k, k)
+    return any(len(s) == 4 and s[1] == 1 and s[0] > 1 and s[2] > 1 for s in shapes[1:3] if isinstance(s, list))
+
+
+def _profile_step(config: RT1Config, batch_size: int, device: str, hw) -> dict:
+    """Where one training step's time goes, by phase and by kind of operator (torch.profiler)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    step, policy = _train_setup(config, batch_size, device, hw)
+    for _ in range(2):
+        step()
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        step()
+    groups: dict[str, float] = {name: 0.0 for name, _ in OP_GROUPS}
+    groups["other"] = 0.0
+    total = 0.0
+    for event in prof.key_averages(group_by_input_shape=True):
+        ms = event.self_cpu_time_total / 1e3
+        total += ms
+        name = event.key.removeprefix("aten::")
+        group = next((g for g, match in OP_GROUPS if match(name, event.input_shapes or [])), "other")
+        groups[group] += ms
+    share = {g: round(ms / total, 3) for g, ms in sorted(groups.items(), key=lambda kv: -kv[1])}
+    return {"profiled_self_cpu_ms": round(total, 1), "share_by_operator": share}
+
+
+def _phases(config: RT1Config, batch_size: int, repeats: int, device: str, hw) -> dict:
+    """A LeRobot training step split into its phases: dataset + preprocessor (a small image dataset
+    written to a temp dir, as the MetaWorld recorder writes it), forward, backward, optimizer."""
+    import tempfile
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_rt1.processor_rt1 import make_rt1_pre_post_processors
+
+    h, w = hw
+    with tempfile.TemporaryDirectory() as tmp:
+        features = {CAM: {"dtype": "image", "shape": (h, w, 3), "names": ["height", "width", "channels"]},
+                    "action": {"dtype": "float32", "shape": (config.action_dim,), "names": None}}
+        dataset = LeRobotDataset.create("local/bench", fps=80, features=features, root=f"{tmp}/ds", use_videos=False)
+        rng = torch.Generator().manual_seed(0)
+        for episode in range(3):
+            for _ in range(40):
+                dataset.add_frame({CAM: torch.randint(0, 255, (h, w, 3), dtype=torch.uint8, generator=rng).numpy(),
+                                   "action": torch.rand(config.action_dim).numpy(), "task": f"task {episode}"})
+            dataset.save_episode()
+        dataset.finalize()
+        window = [i / 80 for i in config.observation_delta_indices]
+        dataset = LeRobotDataset("local/bench", root=f"{tmp}/ds", delta_timestamps={CAM: window, "action": window})
+        pre, _ = make_rt1_pre_post_processors(config, dataset_stats=dataset.meta.stats)
+        loader = iter(torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=True, num_workers=0))
+        policy = RT1Policy(config).to(device).train()
+        optimizer = config.get_optimizer_preset().build(policy.parameters())
+        phases: dict[str, list[float]] = {"data_loading": [], "preprocessor": [], "forward": [], "backward": [],
+                                          "optimizer": []}
+        for i in range(repeats + 1):
+            marks = [time.perf_counter()]
+            batch = next(loader)
+            marks.append(time.perf_counter())
+            batch = pre(batch)
+            marks.append(time.perf_counter())
+            loss, _ = policy.forward(batch)
+            marks.append(time.perf_counter())
+            loss.backward()
+            marks.append(time.perf_counter())
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), config.optimizer_grad_clip_norm)
+            optimizer.step()
+            optimizer.zero_grad(set_to_none=True)
+            marks.append(time.perf_counter())
+            if i:  # the first batch warms up the embedder and allocator
+                for name, a, b in zip(phases, marks, marks[1:], strict=False):
+                    phases[name].append((b - a) * 1e3)
+    return {name: round(statistics.median(v), 1) for name, v in phases.items()}
+
+
+def _agreement(policy: RT1Policy, steps: int, device: str, hw) -> dict:
+    """select_action in float32 and under bfloat16 autocast on the same frames: p50 of each and the
+    share of action tokens that agree. Frames drift smoothly (a moving square on a noisy background),
+    so the token history and the policy's ring of past frames behave as in a rollout."""
+    h, w = hw
+    background = torch.rand(1, 3, h, w, device=device) * 0.3
+    instruction = torch.randn(1, 512, device=device)
+    device_type = torch.device(device).type
+    results, times = {}, {}
+    for name, amp in (("fp32", False), ("bf16", True)):
+        policy.reset()
+        tokens, elapsed = [], []
+        with torch.inference_mode(), torch.autocast(device_type, dtype=torch.bfloat16, enabled=amp):
+            for i in range(steps):
+                frame = background.clone()
+                y, x = int((0.5 + 0.4 * math.sin(i / 20)) * (h - 40)), int((0.5 + 0.4 * math.cos(i / 31)) * (w - 40))
+                frame[..., y : y + 40, x : x + 40] = 1.0
+                start = time.perf_counter()
+                tokens.append(policy.select_action({CAM: frame, OBS_INSTRUCTION: instruction}))
+                _sync(device)
+                elapsed.append((time.perf_counter() - start) * 1e3)
+        results[name], times[name] = torch.cat(tokens), _summary(elapsed[3:])
+    agree = (results["fp32"] == results["bf16"]).float().mean().item()
+    return {"steps": steps, "fp32": times["fp32"], "bf16": times["bf16"], "token_agreement": round(agree, 4)}
+
+
+def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: int, agreement_steps: int = 0,
+        compile_rows: bool = False) -> dict:
     torch.manual_seed(0)
     hw = (300, 300)
     config = _config(device, 11, hw)
@@ -208,10 +378,27 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
         "closed_loop_hz": round(1e3 / latency["p50_ms"], 2),
     }
 
-    full_train = _config(device, 11, hw, use_amp=device.startswith("cuda"))
-    result["train_full_size"] = _train_step(full_train, train_batch, train_repeats, device, hw)
-    small = _config(device, 2, (96, 96), **CPU_SIZED)
-    result["train_cpu_sized"] = _train_step(small, 8, train_repeats * 2, device, (96, 96))
+    if agreement_steps:
+        result["select_action_bf16"] = _agreement(policy, agreement_steps, device, hw)
+
+    full = _config(device, 11, hw)
+    result["train_full_size"] = _train_compare(
+        {"fp32": full, "bf16_amp": _copy(full, use_amp=True)}, train_batch, train_repeats, device, hw)
+    mw = _config(device, 4, MW_HW, **METAWORLD_CPU)
+    mw_variants = {"fp32": mw, "bf16_amp": _copy(mw, use_amp=True)}
+    if compile_rows:
+        mw_variants["fp32_compiled"] = _copy(mw, use_compile=True)
+        mw_variants["bf16_amp_compiled"] = _copy(mw, use_compile=True, use_amp=True)
+    result["train_metaworld_cpu"] = _train_compare(mw_variants, 16, train_repeats * 3, device, MW_HW)
+    result["train_metaworld_cpu"]["loss_curve"] = _loss_curve_match(mw, 16, 20, device, MW_HW)
+    result["train_metaworld_cpu"]["profile_fp32"] = _profile_step(mw, 16, device, MW_HW)
+    result["train_metaworld_cpu"]["profile_bf16_amp"] = _profile_step(_copy(mw, use_amp=True), 16, device, MW_HW)
+    result["train_metaworld_cpu"]["phases_fp32_ms"] = _phases(mw, 16, train_repeats * 2, device, MW_HW)
+    if device.startswith("cuda"):
+        result["train_full_size_batch32"] = _train_compare(
+            {"fp32": full, "bf16_amp": _copy(full, use_amp=True), "bf16_amp_compiled": _copy(full, use_amp=True,
+                                                                                          use_compile=True)},
+            32, train_repeats * 3, device, hw)
 
     result["peak_memory"] = {"rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
     if device.startswith("cuda"):
@@ -221,6 +408,26 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
 
 def _cuda_memory(peak: dict) -> str:
     return f", CUDA {peak['cuda_max_allocated_mb']} MB" if "cuda_max_allocated_mb" in peak else ""
+
+
+def _train_rows(label: str, rows: dict) -> list[tuple[str, str]]:
+    variants = [k for k, v in rows.items() if isinstance(v, dict) and "step_ms" in v]
+    out = []
+    for name in variants:
+        row = rows[name]
+        compiled = f", first step {row['first_step_s']} s" if "compiled" in name else ""
+        out.append((f"training step, {label}, batch {rows['batch_size']}, {name}",
+                    f"{row['step_ms']} ms ({row['samples_per_s']} samples/s, {row['speedup']}x of fp32{compiled})"))
+    return out
+
+
+def _phase_sums(phases: dict) -> list[float]:
+    return [round(phases["data_loading"] + phases["preprocessor"], 1), phases["forward"], phases["backward"],
+            phases["optimizer"]]
+
+
+def _shares(profile: dict) -> str:
+    return ", ".join(f"{name} {share:.0%}" for name, share in profile["share_by_operator"].items() if share >= 0.03)
 
 
 def markdown_table(result: dict) -> str:
@@ -244,10 +451,18 @@ def markdown_table(result: dict) -> str:
          f"({r['autoregressive_over_select_action']}x slower)"),
         ("4 envs batched, per env", f"{result['select_action_batch4']['per_env_ms']} ms "
          f"({r['batch4_per_env_over_batch1']}x of batch 1)"),
-        (f"training step, full size, batch {result['train_full_size']['batch_size']}",
-         f"{result['train_full_size']['step_ms']} ms ({result['train_full_size']['samples_per_s']} samples/s)"),
-        (f"training step, CPU-sized, batch {result['train_cpu_sized']['batch_size']}",
-         f"{result['train_cpu_sized']['step_ms']} ms ({result['train_cpu_sized']['samples_per_s']} samples/s)"),
+        *_train_rows("full size", result["train_full_size"]),
+        *_train_rows("`metaworld_cpu.json`", result["train_metaworld_cpu"]),
+        ("  bf16 vs fp32 loss, 20 steps from the same weights: max relative gap",
+         f"{result['train_metaworld_cpu']['loss_curve']['max_relative_gap']:.2%}"),
+        ("  fp32 step by phase: data + preprocessor / forward / backward / optimizer",
+         " / ".join(f"{v} ms" for v in _phase_sums(result["train_metaworld_cpu"]["phases_fp32_ms"]))),
+        ("  fp32 step by operator", _shares(result["train_metaworld_cpu"]["profile_fp32"])),
+        ("  bf16 step by operator", _shares(result["train_metaworld_cpu"]["profile_bf16_amp"])),
+        *([(f"`select_action` fp32 / bf16 autocast p50, {result['select_action_bf16']['steps']} steps",
+             f"{result['select_action_bf16']['fp32']['p50_ms']} / {result['select_action_bf16']['bf16']['p50_ms']} ms, "
+             f"{result['select_action_bf16']['token_agreement']:.1%} of tokens equal")]
+          if "select_action_bf16" in result else []),
         ("peak memory (RSS)", f"{result['peak_memory']['rss_mb']} MB" + _cuda_memory(result["peak_memory"])),
     ]
     head = (f"Full-size RT-1 ({result['params']['total'] / 1e6:.1f} M parameters) on {m['device']} "
@@ -262,10 +477,15 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20, help="timed select_action steps per episode")
     parser.add_argument("--train-repeats", type=int, default=3)
     parser.add_argument("--train-batch", type=int, default=2, help="batch of the full-size training step")
+    parser.add_argument("--agreement-steps", type=int, default=1000,
+                        help="select_action steps compared between fp32 and bf16 autocast (0 skips)")
+    parser.add_argument("--compile", action="store_true",
+                        help="also time torch.compile'd training (compiles for minutes on a CPU)")
     parser.add_argument("--output", help="also write the JSON here")
     parser.add_argument("--markdown", action="store_true", help="also print the README's Markdown table")
     args = parser.parse_args()
-    result = run(args.device, args.repeats, args.steps, args.train_repeats, args.train_batch)
+    result = run(args.device, args.repeats, args.steps, args.train_repeats, args.train_batch, args.agreement_steps,
+                 args.compile)
     text = json.dumps(result, indent=2)
     print(text)
     if args.output:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import torch
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import FeatureType
 from lerobot.optim import AdamConfig
@@ -64,6 +65,13 @@ class RT1Config(PreTrainedConfig):
             embeds the ``task`` string with the Universal Sentence Encoder.
         optimizer_lr / optimizer_eps / optimizer_weight_decay / optimizer_grad_clip_norm: Adam preset
             (RT-1: lr 1e-4, eps 1e-7, no weight decay).
+        use_compile: ``torch.compile`` the image encoder, TokenLearner and transformer, for training and
+            ``select_action``. Off by default: on a CPU it compiles for minutes and does not run faster
+            (``python -m lerobot_rt1.benchmark`` measures both).
+        compile_backend: the ``torch.compile`` backend (``inductor``; ``aot_eager`` only traces).
+
+    Mixed precision: LeRobot's ``use_amp`` switch trains under bfloat16 autocast, on a CPU and on CUDA
+    (``dtype`` below tells LeRobot which); the loss is computed in float32.
     """
 
     n_obs_steps: int = 6
@@ -109,6 +117,9 @@ class RT1Config(PreTrainedConfig):
     optimizer_eps: float = 1e-7
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
+
+    use_compile: bool = False
+    compile_backend: str = "inductor"
 
     def __post_init__(self):
         super().__post_init__()
@@ -202,6 +213,17 @@ class RT1Config(PreTrainedConfig):
         for key, feature in self.image_features.items():
             if feature.type is not FeatureType.VISUAL or len(feature.shape) != 3 or feature.shape[0] != 3:
                 raise ValueError(f"Camera `{key}` must be an RGB (3, H, W) image, got shape {feature.shape}.")
+
+    @property
+    def dtype(self) -> str:
+        """Autocast dtype for ``lerobot-train`` (LeRobot reads ``dtype`` to set Accelerate's mixed
+        precision): bfloat16 with ``use_amp`` (float16 only on a GPU without bfloat16), else float32.
+        Not a field: ``use_amp`` stays the one switch."""
+        if not self.use_amp:
+            return "float32"
+        if str(self.device).startswith("cuda") and torch.cuda.is_available() and not torch.cuda.is_bf16_supported():
+            return "float16"
+        return "bfloat16"
 
     @property
     def observation_delta_indices(self) -> list[int]:

@@ -30,34 +30,61 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 PADDING_MODES = ("tf_same", "symmetric")
 
 
-class TFSamePadConv2d(nn.Conv2d):
-    """A stride-2 conv with Keras' size-agnostic "same" padding: ``k//2 - 1`` before, ``k//2`` after."""
+class RT1Conv2d(nn.Conv2d):
+    """torchvision's conv with two switches, set where the backbone is built.
+
+    ``tf_same``: Keras' size-agnostic stride-2 "same" padding, ``k//2 - 1`` before and ``k//2`` after
+    (RT-1's 9x9 grid at 300x300).
+
+    ``float32_on_cpu_autocast``: under CPU autocast (``--policy.use_amp=true`` on a CPU), run this
+    conv in float32 and hand a bfloat16 result on. Meant for depthwise convs with 5x5 kernels or
+    stride 2: oneDNN's bfloat16 kernels for those are 2-5x slower than its float32 ones (backward
+    above all), which made bf16 training slower than fp32; every other layer gains from bf16.
+    """
+
+    def __init__(self, *args, tf_same: bool = False, float32_on_cpu_autocast: bool = False, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.tf_same = tf_same
+        self.float32_on_cpu_autocast = float32_on_cpu_autocast
 
     def forward(self, x: Tensor) -> Tensor:
-        kh, kw = self.kernel_size
-        x = F.pad(x, (kw // 2 - 1, kw // 2, kh // 2 - 1, kh // 2))
+        if self.tf_same:
+            kh, kw = self.kernel_size
+            x = F.pad(x, (kw // 2 - 1, kw // 2, kh // 2 - 1, kh // 2))
+        if self.float32_on_cpu_autocast and x.device.type == "cpu" and torch.is_autocast_enabled("cpu"):
+            dtype = torch.get_autocast_dtype("cpu")
+            with torch.autocast("cpu", enabled=False):
+                return super().forward(x.float()).to(dtype)
         return super().forward(x)
 
 
-def _use_tf_same_padding(module: nn.Module) -> None:
-    """Swap every stride-2 conv in ``module`` for a TFSamePadConv2d sharing its weights."""
+def _adapt_convs(module: nn.Module, tf_same: bool) -> None:
+    """Swap, in place and sharing the weights, every stride-2 conv for a ``tf_same`` RT1Conv2d (when
+    asked) and every depthwise conv with a kernel above 3 or stride 2 for a float32-on-CPU-autocast one."""
     for name, child in module.named_children():
-        if isinstance(child, nn.Conv2d) and child.stride == (2, 2):
-            conv = TFSamePadConv2d(
-                child.in_channels,
-                child.out_channels,
-                child.kernel_size,
-                stride=child.stride,
-                padding=0,
-                groups=child.groups,
-                bias=child.bias is not None,
-                device=child.weight.device,
-            )
-            conv.weight = child.weight
-            conv.bias = child.bias
-            setattr(module, name, conv)
-        else:
-            _use_tf_same_padding(child)
+        if not isinstance(child, nn.Conv2d):
+            _adapt_convs(child, tf_same)
+            continue
+        strided = child.stride == (2, 2)
+        depthwise = child.groups > 1 and child.groups == child.in_channels
+        slow_in_bf16 = depthwise and (strided or max(child.kernel_size) > 3)
+        if not ((tf_same and strided) or slow_in_bf16):
+            continue
+        conv = RT1Conv2d(
+            child.in_channels,
+            child.out_channels,
+            child.kernel_size,
+            stride=child.stride,
+            padding=0 if tf_same and strided else child.padding,
+            groups=child.groups,
+            bias=child.bias is not None,
+            device=child.weight.device,
+            tf_same=tf_same and strided,
+            float32_on_cpu_autocast=slow_in_bf16,
+        )
+        conv.weight = child.weight
+        conv.bias = child.bias
+        setattr(module, name, conv)
 
 
 def _fold_batchnorm(module: nn.Module) -> nn.Module:
@@ -118,8 +145,7 @@ class FiLMEfficientNet(nn.Module):
         if padding not in PADDING_MODES:
             raise ValueError(f"Unknown backbone padding {padding!r}; expected one of {PADDING_MODES}.")
         features = build_efficientnet(backbone, weights, stochastic_depth)
-        if padding == "tf_same":
-            _use_tf_same_padding(features)
+        _adapt_convs(features, tf_same=padding == "tf_same")
         self.image_size = tuple(image_size)
         self.use_film = use_film
         self.stem = features[0]
@@ -150,9 +176,16 @@ class FiLMEfficientNet(nn.Module):
 
     def forward(self, images: Tensor, context: Tensor | None) -> Tensor:
         """images: (B, 3, H, W) float in [0, 1], any size; context: (B, context_dim) -> (B, D, h, w)."""
+        return self._encode(*self._backbone(), images, context)
+
+    def compile(self, **kwargs) -> None:
+        """``torch.compile`` the network itself (``_encode``); choosing the folded copies stays eager."""
+        self._encode = torch.compile(self._encode, **kwargs)
+
+    def _encode(self, stem: nn.Module, blocks: nn.ModuleList, top: nn.Module, images: Tensor,
+                context: Tensor | None) -> Tensor:
         if images.shape[-2:] != self.image_size:
             images = F.interpolate(images, size=self.image_size, mode="bilinear", align_corners=False)
-        stem, blocks, top = self._backbone()
         # Channels-last activations: measurably faster convolutions on CPU (oneDNN) and GPU.
         x = stem(((images - self.mean) / self.std).contiguous(memory_format=torch.channels_last))
         if self.use_film:

@@ -96,6 +96,12 @@ class RT1(nn.Module):
         t = torch.arange(config.n_obs_steps)[:, None]
         k = torch.arange(self.action_dim)[None, :]
         self.register_buffer("readout_index", (t * step + self.tokens_per_frame - 1 + k).flatten(), persistent=False)
+        if config.use_compile:
+            # Compiled in place: parameter names, and so checkpoints, stay those of the eager model.
+            self.vision.compile(backend=config.compile_backend)
+            for part in (self.token_learner, self.transformer):
+                if part is not None:
+                    part.compile(backend=config.compile_backend)
 
     def encode_frames(self, images: list[Tensor], instruction: Tensor, state: Tensor | None = None) -> Tensor:
         """Tokens of each frame, computed independently per frame.
@@ -204,10 +210,22 @@ class RT1Policy(PreTrainedPolicy):
         self.register_buffer(
             "valid_tokens", self.action_tokenizer.valid_logits_mask(), persistent=False
         )
+        self._amp_checked = False
         self.reset()
 
     def get_optim_params(self):
         return self.parameters()
+
+    def _check_autocast(self, device: torch.device) -> None:
+        """Say once if ``use_amp`` is set but nothing runs this forward under autocast (lerobot-train does,
+        through Accelerate), or if this CPU has no native bfloat16, where autocast is slower than float32."""
+        self._amp_checked = True
+        if not torch.is_autocast_enabled(device.type):
+            logging.warning("RT-1: use_amp=True, but forward runs without autocast on %s: training in float32.",
+                            device.type)
+        elif device.type == "cpu" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+            logging.warning("RT-1: this CPU has no native bfloat16 (AVX-512 BF16 / AMX): autocast is slower than "
+                            "float32 here.")
 
     def reset(self) -> None:
         """Clear the per-environment history (called by LeRobot at every rollout start)."""
@@ -304,6 +322,8 @@ class RT1Policy(PreTrainedPolicy):
                 f"`{ACTION_TOKENS}` missing from the training batch: the RT-1 preprocessor's action "
                 "tokenizer writes it from `action`."
             )
+        if self.config.use_amp and not self._amp_checked:
+            self._check_autocast(batch[ACTION_TOKENS].device)
         batch = self._pad_history(batch)
         targets = batch[ACTION_TOKENS]  # (B, T, A)
         b, t, a = targets.shape
