@@ -152,26 +152,30 @@ def write_results(results: dict, out: Path, results_dir: Path) -> None:
     results_dir.mkdir(parents=True, exist_ok=True)
     (results_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     tasks = results["tasks"]
-    lines = ["| task | instruction | RT-1 success | ACT success |", "|---|---|---|---|"]
+    policies = [(n, label) for n, label in (("rt1", "RT-1"), ("act", "ACT")) if n in results]  # ACT may be skipped
+    lines = ["| task | instruction | " + " | ".join(f"{label} success" for _, label in policies) + " |",
+             "|---|---|" + "---|" * len(policies)]
     for task in tasks:
-        rt1, act = results["rt1"]["eval"][task], results["act"]["eval"][task]
-        lines.append(f"| {task} | {results['instructions'][task]} | {rt1['success']:.0%} ({rt1['episodes']} ep) | "
-                     f"{act['success']:.0%} ({act['episodes']} ep) |")
+        cells = [f"{results[n]['eval'][task]['success']:.0%} ({results[n]['eval'][task]['episodes']} ep)"
+                 for n, _ in policies]
+        lines.append(f"| {task} | {results['instructions'][task]} | " + " | ".join(cells) + " |")
     swap, seen = results["language_swap"], results["seen_vs_unseen"]
     lines += ["", f"Language check, RT-1 in `{swap['env_task']}` (at most {swap['right']['max_steps']} steps, "
               f"{len(swap['right']['seeds'])} unseen seeds): its own instruction {swap['right']['success']:.0%}, "
               f"the instruction of `{swap['wrong_task']}` {swap['wrong']['success']:.0%}.",
               "", f"Generalisation, RT-1 in `{seen['task']}` (same loop): the demonstrations' own seeds "
               f"{seen['seen']['success']:.0%}, unseen seeds {seen['unseen']['success']:.0%}."]
-    lines += ["", f"Training: {results['steps']} steps, batch {results['batch_size']}; wall time RT-1 "
-              f"{results['rt1']['train_wall_s'] / 60:.1f} min, ACT {results['act']['train_wall_s'] / 60:.1f} min."]
+    walls = ", ".join(f"{label} {results[n]['train_wall_s'] / 60:.1f} min" for n, label in policies)
+    lines += ["", f"Training: {results['steps']} steps, batch {results['batch_size']}; wall time {walls}."]
     (results_dir / "results.md").write_text("\n".join(lines) + "\n")
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
     x = range(len(tasks))
-    for name, label, shift in (("rt1", "RT-1", -0.2), ("act", "ACT", 0.2)):
+    width = 0.8 / len(policies)
+    for k, (name, label) in enumerate(policies):
+        shift = (k - (len(policies) - 1) / 2) * width
         evals = [results[name]["eval"][t] for t in tasks]
-        bars = ax1.bar([i + shift for i in x], [e["success"] for e in evals], 0.4, label=label)
+        bars = ax1.bar([i + shift for i in x], [e["success"] for e in evals], width, label=label)
         ax1.bar_label(bars, [f"{round(e['success'] * e['episodes'])}/{e['episodes']}" if e["episodes"] else "-"
                              for e in evals])
     ax1.set_xticks(list(x), tasks, rotation=10)
@@ -179,7 +183,7 @@ def write_results(results: dict, out: Path, results_dir: Path) -> None:
     ax1.set_ylabel("success rate")
     ax1.legend(loc="upper center", ncol=2)
     ax1.set_title("lerobot-eval success per task")
-    for name in ("rt1", "act"):
+    for name, _ in policies:
         curve = results[name]["loss_curve"]
         if curve:
             label = f"{name.upper()} ({results[name]['loss_name']})"
@@ -264,9 +268,6 @@ def main() -> None:
         "unseen": closed_loop(checkpoint, task, TASK_DESCRIPTIONS[task], unseen, args.eval_length,
                               run / f"{task}_unseen.json"),
     }
-    if args.skip_act:
-        results["act"] = {"train_wall_s": 0.0, "loss_curve": [], "loss_name": "-",
-                          "eval": {t: {"success": float("nan"), "episodes": 0} for t in args.tasks}}
     write_results(results, args.out, args.results)
 
 

@@ -19,7 +19,9 @@ import shutil
 import time
 from pathlib import Path
 
-from study_helpers import cli, frame_sheet, losses
+from study_helpers import cli, episode_successes, frame_sheet, losses
+
+from lerobot_rt1.model_card import write_model_card
 
 REPO = Path(__file__).resolve().parents[1]
 EVAL_SEED = 10_000  # demonstrations use seeds 0.. (record_metaworld_demos.py), evaluation 10000..
@@ -32,8 +34,10 @@ def draw(sheet, successes: list[bool], curve: list[tuple[int, float]], success_r
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(max(8, len(successes) * 1.1), 7.5),
-                                   gridspec_kw={"height_ratios": [2, 1]})
+    width = max(8.0, len(successes) * 1.1)
+    sheet_height = width * 2 / max(1, len(successes)) + 0.7  # two rows of square frames, and the title
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(width, sheet_height + 3.2),
+                                   gridspec_kw={"height_ratios": [sheet_height, 3.2]})
     if sheet is not None:
         ax1.imshow(sheet)
         width = sheet.shape[1] / max(1, len(successes))
@@ -57,11 +61,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--output-dir", type=Path, default=REPO / "outputs/quickstart")
     parser.add_argument("--task", default="button-press-topdown-v3", help="a MetaWorld v3 task")
-    parser.add_argument("--episodes", type=int, default=15, help="demonstrations to record")
+    parser.add_argument("--episodes", type=int, default=20, help="demonstrations to record")
     parser.add_argument("--steps", type=int, default=None, help="training steps (default: the config's)")
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--seed", type=int, default=1000, help="training seed")
     parser.add_argument("--config", type=Path, default=REPO / "configs/quickstart.json")
+    parser.add_argument("--dataset", type=Path, help="use this earlier recording instead of recording again")
     args = parser.parse_args()
     from record_metaworld_demos import record  # imports MetaWorld and MuJoCo: after --help
 
@@ -75,16 +80,24 @@ def main() -> None:
     out.mkdir(parents=True)
     walls, start = {}, time.time()
 
-    print(f"[1/4] Recording {episodes} scripted-expert demonstrations of {args.task} ({size}x{size} frames)",
-          flush=True)
-    t = time.time()
-    recording = record(out / "dataset", [args.task], episodes, size, max_steps=200, seed=0, verbose=False)
-    walls["record_s"] = round(time.time() - t, 1)
-    print(f"      {walls['record_s']:.0f} s", flush=True)
+    dataset = out / "dataset"
+    if args.dataset is None:
+        print(f"[1/4] Recording {episodes} scripted-expert demonstrations of {args.task} ({size}x{size} frames)",
+              flush=True)
+        t = time.time()
+        recording = record(dataset, [args.task], episodes, size, max_steps=200, seed=0, verbose=False)
+        walls["record_s"] = round(time.time() - t, 1)
+        print(f"      {walls['record_s']:.0f} s", flush=True)
+    else:
+        dataset = args.dataset.resolve()
+        recording = json.loads((dataset / "recording_summary.json").read_text())
+        episodes = recording["tasks"][args.task]["episodes"]
+        print(f"[1/4] Using the recording in {dataset} ({episodes} demonstrations of {args.task})", flush=True)
+        walls["record_s"] = 0.0
 
     print(f"[2/4] Training RT-1 for {steps} steps with lerobot-train (loss every {config['log_freq']} steps)",
           flush=True)
-    walls["train_s"] = round(cli("lerobot-train", f"--config_path={args.config}", f"--dataset.root={out / 'dataset'}",
+    walls["train_s"] = round(cli("lerobot-train", f"--config_path={args.config}", f"--dataset.root={dataset}",
                                  f"--steps={steps}", f"--save_freq={steps}", f"--seed={args.seed}",
                                  f"--output_dir={out / 'train'}", log=out / "train.log", echo=True), 1)
     checkpoint = out / "train/checkpoints/last/pretrained_model"
@@ -99,7 +112,8 @@ def main() -> None:
                                 echo=True), 1)
     info = json.loads((out / "eval/eval_info.json").read_text())
     success = info["overall"]["pc_success"] / 100
-    successes = [bool(e["success"]) for e in info["per_episode"]]
+    successes = episode_successes(info)
+    write_model_card(checkpoint, out / "eval/eval_info.json", env=f"metaworld {args.task}")
     print(f"      {walls['eval_s']:.0f} s", flush=True)
 
     print("[4/4] Drawing the evaluation frames and the loss curve", flush=True)
@@ -120,7 +134,7 @@ def main() -> None:
         f"{walls['total_s'] / 60:.1f} min in all (record {walls['record_s']:.0f} s, train {walls['train_s']:.0f} s, "
         f"eval {walls['eval_s']:.0f} s).\n"
         f"  picture:    {picture}\n"
-        f"  dataset:    {out / 'dataset'}\n"
+        f"  dataset:    {dataset}\n"
         f"  checkpoint: {checkpoint}\n"
         f"  logs:       {out / 'train.log'}, {out / 'eval.log'}\n"
         f"  eval:       {out / 'eval/eval_info.json'}\n"

@@ -22,16 +22,25 @@ def cli(name: str, *args: str, log: Path, echo: bool = False) -> float:
     print("$ " + " ".join(cmd), flush=True)
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     start = time.time()
-    with open(log, "w") as f:
-        proc = scheduling.popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
-        for line in proc.stdout:
-            f.write(line)
+    with open(log, "wb") as f:
+        proc = scheduling.popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+        # raw chunks, not lines: progress bars redraw in place with "\r"
+        for chunk in iter(lambda: proc.stdout.read1(65536), b""):
+            f.write(chunk)
             if echo:
-                print(line, end="", flush=True)
+                sys.stdout.buffer.write(chunk)
+                sys.stdout.flush()
         proc.wait()
     if proc.returncode != 0:
         raise SystemExit(f"{name} failed; see {log}:\n{log.read_text()[-3000:]}")
     return time.time() - start
+
+
+def episode_successes(eval_info: dict) -> list[bool]:
+    """Success of each ``lerobot-eval`` episode, in order (per-task layout of multi-task envs, or flat)."""
+    if "per_task" in eval_info:
+        return [bool(s) for task in eval_info["per_task"] for s in task["metrics"]["successes"]]
+    return [bool(e["success"]) for e in eval_info["per_episode"]]
 
 
 def losses(log: Path, log_freq: int) -> list[tuple[int, float]]:

@@ -185,16 +185,19 @@ def _copy(config: RT1Config, **changes) -> RT1Config:
     return new
 
 
-OP_GROUPS = (
+OP_GROUPS = (  # first match wins
     ("depthwise conv", lambda name, shapes: "conv" in name and _depthwise(shapes)),
     ("other conv", lambda name, shapes: "conv" in name),
     ("batch norm", lambda name, shapes: "batch_norm" in name),
     ("SiLU", lambda name, shapes: "silu" in name),
-    ("matmul (FiLM, TokenLearner, attention, feed-forward)",
-     lambda name, shapes: any(k in name for k in ("mm", "addmm", "linear", "attention", "bmm", "softmax"))),
-    ("casts and copies", lambda name, shapes: any(k in name for k in ("copy_", "_to_copy", "contiguous"))),
-    ("optimizer and grad clipping", lambda name, shapes: any(k in name for k in ("lerp", "addcdiv", "sqrt", "norm",
-                                                                                  "_foreach", "addcmul_"))),
+    ("matmul, softmax, layer norm (FiLM, TokenLearner, transformer)",
+     lambda name, shapes: any(k in name for k in ("mm", "linear", "attention", "softmax", "layer_norm", "gelu"))),
+    ("optimizer and grad clipping",
+     lambda name, shapes: any(k in name for k in ("lerp", "addcdiv", "sqrt", "vector_norm", "_foreach", "addcmul_"))),
+    ("casts and copies", lambda name, shapes: any(k in name for k in ("copy", "contiguous", "pad"))),
+    ("elementwise (FiLM, squeeze-excitation, residuals, stochastic depth)",
+     lambda name, shapes: any(k in name for k in ("mul", "add", "div", "sub", "sigmoid", "sum", "mean", "fill",
+                                                  "bernoulli", "where", "zero"))),
 )
 
 

@@ -31,6 +31,7 @@ from lerobot_rt1.augmentation import random_shift
 from lerobot_rt1.configuration_rt1 import RT1Config
 from lerobot_rt1.film_efficientnet import FiLMEfficientNet
 from lerobot_rt1.instruction_embedding import EMBEDDING_DIM
+from lerobot_rt1.model_card import checkpoint_step, dataset_summary, model_card
 from lerobot_rt1.token_learner import TokenLearner
 from lerobot_rt1.transformer import Transformer, rt1_attention_mask
 
@@ -211,6 +212,7 @@ class RT1Policy(PreTrainedPolicy):
             "valid_tokens", self.action_tokenizer.valid_logits_mask(), persistent=False
         )
         self._amp_checked = False
+        self._dataset = dataset_summary(kwargs.get("dataset_meta"))  # for the model card
         self.reset()
 
     def get_optim_params(self):
@@ -381,6 +383,13 @@ class RT1Policy(PreTrainedPolicy):
         return self._step(batch)
 
     def _step(self, batch: dict[str, Tensor]) -> Tensor:
+        self._push_frame(batch)
+        if not self.config.autoregressive:
+            return self._argmax(self.model.decode(self._frame_tokens, last_frame_only=True)[:, -1])
+        return self._decode_autoregressive()
+
+    def _push_frame(self, batch: dict[str, Tensor]) -> None:
+        """Encode the new frame of each environment into the history ring."""
         images, instruction, state = self._images(batch, False), self._instruction(batch), self._state(batch, False)
         self._check_finite([*images, instruction, state], [*self.config.image_features, "instruction", OBS_STATE])
         new = self.model.encode_frames(images, instruction, state)  # (B, 1, N, D)
@@ -390,9 +399,17 @@ class RT1Policy(PreTrainedPolicy):
             self._past_actions = None
         else:
             self._frame_tokens = torch.cat([self._frame_tokens[:, 1:], new], dim=1)
-        if not self.config.autoregressive:
-            return self._argmax(self.model.decode(self._frame_tokens, last_frame_only=True)[:, -1])
-        return self._decode_autoregressive()
+
+    @torch.no_grad()
+    def step_logits(self, batch: dict[str, Tensor]) -> Tensor:
+        """Like ``select_action`` (same history), but the current step's logits (B, A, V), discrete dims
+        limited to their classes; argmax over V gives ``select_action``'s tokens. Not for the
+        autoregressive ablation, whose logits depend on its own choices."""
+        if self.config.autoregressive:
+            raise NotImplementedError("step_logits: the autoregressive ablation decodes one dimension at a time.")
+        self._push_frame(batch)
+        logits = self.model.decode(self._frame_tokens, last_frame_only=True)[:, -1]
+        return logits.masked_fill(~self.valid_tokens, float("-inf"))
 
     def _decode_autoregressive(self) -> Tensor:
         """The paper's ablation: one transformer pass per action dimension."""
@@ -411,7 +428,28 @@ class RT1Policy(PreTrainedPolicy):
         self._past_actions, self._past_pad = actions, pad
         return actions[:, -1]
 
-    # ---- loading -------------------------------------------------------------------------------
+    # ---- saving and loading --------------------------------------------------------------------
+
+    def _card(self, dataset: dict | None, training: dict | None) -> str:
+        return model_card(self.config, num_parameters=sum(p.numel() for p in self.parameters()), dataset=dataset,
+                          training=training, repo_id=self.config.repo_id)
+
+    def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
+        """LeRobot's files, plus the model card ``README.md``."""
+        super()._save_pretrained(save_directory, state_dict=state_dict)
+        step = checkpoint_step(save_directory)
+        (Path(save_directory) / "README.md").write_text(self._card(self._dataset, {"steps": step} if step else None))
+
+    def generate_model_card(self, dataset_repo_id: str, model_type: str, license: str | None, tags: list[str] | None,
+                            cfg=None, dataset_meta=None):
+        """The card ``push_model_to_hub`` uploads: this plugin's, with the training run's dataset and steps."""
+        from huggingface_hub import ModelCard
+
+        dataset = dataset_summary(dataset_meta) or self._dataset or {}
+        dataset = {**dataset, "repo_id": dataset_repo_id}
+        training = {"steps": cfg.steps, "batch_size": cfg.batch_size, "seed": cfg.seed} if cfg is not None else None
+        return ModelCard(self._card(dataset, training))
+
 
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path: str | Path, **kwargs) -> RT1Policy:

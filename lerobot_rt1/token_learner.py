@@ -29,7 +29,10 @@ class TokenLearner(nn.Module):
             nn.init.xavier_uniform_(layer.weight)
             nn.init.normal_(layer.bias, std=1e-6)
 
+    def attention(self, x: Tensor) -> Tensor:
+        """x: (B, N, D) -> (B, N, S): for each output token, a distribution over the N positions."""
+        return self.mlp(self.norm(x)).softmax(dim=1)
+
     def forward(self, x: Tensor) -> Tensor:
         """x: (B, N, D) -> (B, S, D)."""
-        weights = self.mlp(self.norm(x)).softmax(dim=1)  # (B, N, S), a distribution over N
-        return weights.transpose(1, 2) @ x
+        return self.attention(x).transpose(1, 2) @ x

@@ -1,0 +1,104 @@
+"""The visualizer and the model card, on a checkpoint saved the way lerobot-train saves one."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from helpers import TASKS, make_dataset, tiny_config
+
+from lerobot_rt1 import RT1Policy, make_rt1_pre_post_processors
+from lerobot_rt1.model_card import differences_from_rt1, write_model_card
+from lerobot_rt1.visualize import visualize
+
+
+def save_checkpoint(directory, config, dataset):
+    policy = RT1Policy(config, dataset_meta=dataset.meta)
+    pre, post = make_rt1_pre_post_processors(config, dataset_stats=dataset.meta.stats)
+    policy.save_pretrained(directory)
+    pre.save_pretrained(directory)
+    post.save_pretrained(directory)
+    return directory
+
+
+@pytest.fixture(scope="module")
+def checkpoint_and_dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("vis")
+    dataset = make_dataset(root / "ds", n_episodes=2, episode_length=7, state_dim=None)
+    ckpt = save_checkpoint(root / "checkpoints/000007/pretrained_model", tiny_config(image_shape=(3, 48, 64)), dataset)
+    return ckpt, root / "ds"
+
+
+def test_visualize_writes_pictures_and_instruction_change(checkpoint_and_dataset, tmp_path):
+    checkpoint, dataset = checkpoint_and_dataset
+    written = visualize(checkpoint, dataset, tmp_path / "vis", episode=1, instruction=TASKS[0], frames=3,
+                        video=True, progress=False)
+    for name in ("attention", "actions", "instruction", "instruction_actions"):
+        assert written[name].suffix == ".png" and written[name].stat().st_size > 5_000, name
+    assert written["video"].stat().st_size > 1_000
+    summary = json.loads(written["summary"].read_text())
+    assert summary["episode"] == 1 and summary["frames"] == 7
+    assert summary["instruction"] == TASKS[1]  # episode 1's own task
+    assert summary["other_instruction"] == TASKS[0]
+
+
+def test_visualize_names_a_mismatch(checkpoint_and_dataset, tmp_path):
+    _, dataset_root = checkpoint_and_dataset
+    other = make_dataset(tmp_path / "ds4", n_episodes=1, episode_length=4, action_dim=4, state_dim=None)
+    wrong_action = save_checkpoint(tmp_path / "a4", tiny_config(image_shape=(3, 48, 64), action_dim=4), other)
+    with pytest.raises(ValueError, match=r"4-d action.*shape \(3,\)"):
+        visualize(wrong_action, dataset_root, tmp_path / "out", progress=False)
+    two = make_dataset(tmp_path / "ds2", n_episodes=1, episode_length=4, state_dim=None,
+                       cameras=("observation.images.left", "observation.images.right"))
+    two_cams = save_checkpoint(tmp_path / "c2", tiny_config(cameras=("observation.images.left",
+                                                                     "observation.images.right"),
+                                                            image_shape=(3, 48, 64)), two)
+    with pytest.raises(ValueError, match="observation.images.left"):
+        visualize(two_cams, dataset_root, tmp_path / "out", progress=False)
+    with pytest.raises(ValueError, match="out of range"):
+        visualize(two_cams, two.root, tmp_path / "out", episode=5, progress=False)
+
+
+def test_every_checkpoint_carries_a_model_card(checkpoint_and_dataset, tmp_path):
+    checkpoint, _ = checkpoint_and_dataset
+    card = (checkpoint / "README.md").read_text()
+    assert "arXiv:2212.06817" in card and "Brohan" in card
+    assert "library_name: lerobot" in card and "- local/rt1_test" in card
+    assert "2 episodes, 14 frames" in card and "steps: 7" in card  # dataset and step of the checkpoint folder
+    assert "| `vision_backbone` | efficientnet_b0 | efficientnet_b3 |" in card
+    assert "RT1Policy.from_pretrained" in card and "pip install lerobot_policy_rt1" in card
+    assert "License" in card
+    eval_info = tmp_path / "eval_info.json"
+    eval_info.write_text(json.dumps({"overall": {"pc_success": 80.0, "n_episodes": 10, "avg_sum_reward": 3.5}}))
+    write_model_card(checkpoint, eval_info, env="pusht")
+    card = (checkpoint / "README.md").read_text()
+    assert "`lerobot-eval` in `pusht`: success 80.0% over 10 episodes" in card
+    reloaded = RT1Policy.from_pretrained(checkpoint)  # the card does not get in the way of loading
+    assert differences_from_rt1(reloaded.config) == differences_from_rt1(tiny_config(image_shape=(3, 48, 64)))
+
+
+def test_push_to_hub_card_is_this_plugins(checkpoint_and_dataset):
+    from types import SimpleNamespace
+
+    checkpoint, _ = checkpoint_and_dataset
+    policy = RT1Policy.from_pretrained(checkpoint)
+    card = policy.generate_model_card("you/data", "rt1", None, None, cfg=SimpleNamespace(steps=5, batch_size=2, seed=1))
+    text = str(card)
+    assert "arXiv:2212.06817" in text and "- you/data" in text and "steps: 5" in text and "batch size: 2" in text
+
+
+def test_step_logits_argmax_is_select_action(checkpoint_and_dataset):
+    import torch
+
+    from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION
+
+    checkpoint, _ = checkpoint_and_dataset
+    policy = RT1Policy.from_pretrained(checkpoint).eval()
+    frames = [{"observation.images.cam": torch.rand(2, 3, 48, 64), OBS_INSTRUCTION: torch.randn(2, 512)}
+              for _ in range(3)]
+    policy.reset()
+    tokens = [policy.select_action(f) for f in frames]
+    policy.reset()
+    logits = [policy.step_logits(f) for f in frames]
+    for t, lg in zip(tokens, logits, strict=True):
+        assert lg.shape == (2, 3, 256) and torch.equal(lg.argmax(-1), t)
