@@ -141,37 +141,41 @@ def draw_attention(run: EpisodeRun, indices: list[int], out: Path) -> None:
     axes[0, 0].set_title("frame", fontsize=8)
     fig.suptitle(f"TokenLearner attention per output token — \"{run.instruction}\"", fontsize=9)
     fig.tight_layout()
-    fig.savefig(out, dpi=90)
+    fig.savefig(out, dpi=72)
     plt.close(fig)
 
 
 def draw_actions(run: EpisodeRun, values: np.ndarray, valid: np.ndarray, out: Path, other: EpisodeRun | None = None,
                  names: list[str] | None = None) -> None:
     import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
 
     steps, dims = run.predicted.shape
     fig, axes = plt.subplots(dims, 1, figsize=(9, 1.9 * dims), sharex=True, squeeze=False)
     for a in range(dims):
         ax = axes[a, 0]
         rows = np.flatnonzero(valid[a])
-        lo, hi = values[rows[0], a], values[rows[-1], a]
-        if other is None:  # the predicted distribution over this dim's bins, bin 0 at the bottom
+        lo, hi = sorted((float(values[rows[0], a]), float(values[rows[-1], a])))
+        half_bin = (hi - lo) / max(1, 2 * (len(rows) - 1))
+        if other is None and hi > lo:  # the predicted distribution over this dim's bins (log scale)
             ax.imshow(run.probs[:, a, rows].T, aspect="auto", origin="lower", cmap="Blues",
-                      extent=[-0.5, steps - 0.5, lo, hi], interpolation="nearest")
+                      norm=LogNorm(vmin=1e-3, vmax=1.0), extent=[-0.5, steps - 0.5, lo - half_bin, hi + half_bin],
+                      interpolation="nearest")
         ax.plot(run.dataset_action[:, a], color="black", lw=1.2, label="dataset action")
         ax.plot(run.predicted[:, a], color="tab:orange", lw=1.0, label=f"predicted (\"{run.instruction}\")")
         if other is not None:
             ax.plot(other.predicted[:, a], color="tab:red", lw=1.0, ls="--",
                     label=f"predicted (\"{other.instruction}\")")
         ax.set_ylabel(names[a] if names else f"action[{a}]", fontsize=8)
-        ax.set_ylim(min(lo, hi), max(lo, hi))
+        margin = max(0.05 * (hi - lo), 0.5 if hi == lo else 0.0)  # a constant dim still gets an axis
+        ax.set_ylim(lo - half_bin - margin, hi + half_bin + margin)
     axes[0, 0].legend(fontsize=7, loc="upper right")
     axes[-1, 0].set_xlabel("frame")
-    title = ("dataset vs predicted action; blue: predicted distribution over the bins" if other is None
+    title = ("dataset vs predicted action; blue: predicted probability of each bin (log scale)" if other is None
              else "predicted actions under the two instructions")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(out, dpi=90)
+    fig.savefig(out, dpi=72)
     plt.close(fig)
 
 
@@ -197,7 +201,7 @@ def draw_instruction_change(own: EpisodeRun, other: EpisodeRun, indices: list[in
         axes[r, 0].set_ylabel(f"frame {i}", fontsize=8)
     fig.suptitle("Mean TokenLearner attention under each instruction (FiLM), and its change", fontsize=9)
     fig.tight_layout()
-    fig.savefig(out, dpi=90)
+    fig.savefig(out, dpi=72)
     plt.close(fig)
 
 

@@ -178,6 +178,8 @@ def test_ddp_two_processes(trained, tmp_path):
     accelerate 1.16, so the two ranks are started with torchrun, which Accelerate picks up.
     """
     import os
+    import signal
+    import subprocess
 
     from lerobot_rt1 import scheduling
 
@@ -185,9 +187,16 @@ def test_ddp_two_processes(trained, tmp_path):
     torchrun = Path(sys.executable).parent / "torchrun"
     args = train_args(root / "ds", tmp_path / "ddp", steps=2, batch_size=2)
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
-    proc = scheduling.run([str(torchrun), "--standalone", "--nproc_per_node=2", "-m", "lerobot.scripts.lerobot_train",
-                           *args], capture_output=True, text=True, env=env, timeout=600)
-    out = proc.stdout + proc.stderr
+    # its own session, so that a hang is ended with both ranks (not only torchrun) and nothing keeps running
+    proc = scheduling.popen([str(torchrun), "--standalone", "--nproc_per_node=2", "-m", "lerobot.scripts.lerobot_train",
+                             *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+                            start_new_session=True)
+    try:
+        out, _ = proc.communicate(timeout=600)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate()
+        raise AssertionError(f"torchrun did not finish in 600 s:\n{out[-5000:]}") from None
     assert proc.returncode == 0, out[-5000:]
     assert "Effective batch size: 2 x 2 = 4" in out
     assert len(losses(out)) == 2
