@@ -354,7 +354,11 @@ class RT1Policy(PreTrainedPolicy):
 
     def _argmax(self, logits: Tensor) -> Tensor:
         """(..., A, V) -> (..., A) tokens; discrete dims only choose among their classes."""
-        return logits.masked_fill(~self.valid_tokens, float("-inf")).argmax(-1)
+        return self._valid_only(logits).argmax(-1)
+
+    def _valid_only(self, logits: Tensor) -> Tensor:
+        """(..., A, V) logits with the tokens a dimension may not take (beyond a discrete dim's classes) at -inf."""
+        return logits.masked_fill(~self.valid_tokens, float("-inf"))
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -408,8 +412,7 @@ class RT1Policy(PreTrainedPolicy):
         if self.config.autoregressive:
             raise NotImplementedError("step_logits: the autoregressive ablation decodes one dimension at a time.")
         self._push_frame(batch)
-        logits = self.model.decode(self._frame_tokens, last_frame_only=True)[:, -1]
-        return logits.masked_fill(~self.valid_tokens, float("-inf"))
+        return self._valid_only(self.model.decode(self._frame_tokens, last_frame_only=True)[:, -1])
 
     def _decode_autoregressive(self) -> Tensor:
         """The paper's ablation: one transformer pass per action dimension."""
