@@ -1,14 +1,23 @@
-"""Does RT-1 learn? One language-conditioned RT-1 on three MetaWorld tasks, against LeRobot's ACT.
+"""Does RT-1 learn many tasks at once? One language-conditioned RT-1 on MetaWorld MT10, against LeRobot's
+ACT and Diffusion Policy trained on the same demonstrations.
 
-    MUJOCO_GL=egl python examples/metaworld_multitask.py --out outputs/metaworld --results results/metaworld
+    MUJOCO_GL=egl python examples/metaworld_multitask.py             # the MT10 study -> results/metaworld_mt10
 
-Stages (each skipped when its output already exists, so a stopped run can be continued):
-1. record scripted-expert demonstrations of every task (`record_metaworld_demos.py`);
-2. train RT-1 (`configs/metaworld_cpu.json`) on all tasks together with `lerobot-train`;
-3. train LeRobot's ACT on the same data, same steps and batch size;
-4. evaluate both per task with `lerobot-eval` (success over `--eval-episodes` episodes);
-5. language check: RT-1 in one task's env, given another task's instruction, against the right one;
-6. write `results.json`, `results.md` and `results.png` (success per task; training loss curves).
+Stages, each cached under `--out`, so that running the same command again continues where a stopped
+run stopped; the results are rewritten after every finished training or evaluation from what exists,
+so each stage can be committed as it lands (`--until STAGE` stops after a stage):
+
+1. `record`: scripted-expert demonstrations of every task (`record_metaworld_demos.py`);
+2. `train`: each policy on all tasks together (same steps, batch size and seed);
+3. `eval`: each policy, in each of its evaluation settings, per task, with `lerobot-eval`'s loop
+   (`metaworld_eval.py`: the frames the policy was trained on, episodes capped at `--eval-max-steps`
+   for every policy) on seeds that no demonstration used;
+4. `checks`: RT-1 given another task's instruction (language swap) and RT-1 on its demonstrations' own
+   seeds against unseen ones, two tasks each;
+5. `scaling`: RT-1 on one task from 10 / 25 / 50 / 100 demonstrations at a fixed number of steps.
+
+The three-task round in `results/metaworld/` used `--tasks mt3 --config configs/metaworld_cpu.json
+--policies rt1 act` of an earlier version of this script (see that folder's README).
 """
 
 from __future__ import annotations
@@ -16,14 +25,54 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import sys
 import time
 from pathlib import Path
 
 from study_helpers import cli, first_and_last_frames, losses
 
 REPO = Path(__file__).resolve().parents[1]
-TASKS = ["reach-v3", "button-press-topdown-v3", "drawer-close-v3"]
+TASK_SETS = {
+    "mt3": ["reach-v3", "button-press-topdown-v3", "drawer-close-v3"],
+    "mt10": ["reach-v3", "push-v3", "pick-place-v3", "door-open-v3", "drawer-open-v3", "drawer-close-v3",
+             "button-press-topdown-v3", "peg-insert-side-v3", "window-open-v3", "window-close-v3"],
+}
+EVAL_SEED = 10_000  # evaluation seeds start here; demonstrations use 1000 * task index + attempt
+
+# The policies and how each is trained and evaluated. ACT and Diffusion Policy are sized for a CPU as
+# RT-1 is (no ImageNet download for any of them), with the same two evaluation settings tried for each
+# (one trained model, two ways of executing its action chunks); RT-1 predicts one action per step and
+# has no such setting (its recipe was chosen by the quickstart's search, results/quickstart/README.md).
+POLICIES = {
+    "rt1": {
+        "label": "RT-1", "loss": "token cross-entropy", "settings": {"default": []},
+        "train": lambda config, size: [f"--config_path={config}", f"--policy.image_size=[{size},{size}]"],
+    },
+    "act": {
+        # ResNet-18 from scratch, transformer width 256 / feed-forward 1024 (not 512 / 3200: ~2.5x faster
+        # steps), chunks of 20 actions for 40-120-step episodes, lr 1e-4 for a short schedule (its 1e-5
+        # default is meant for ~100k steps). Settings: execute each chunk open-loop (as trained), or
+        # query every step and average the overlapping chunks (ACT's temporal ensembling).
+        "label": "ACT", "loss": "L1 + KL",
+        "settings": {"chunk": [], "ensemble": ["--policy.n_action_steps=1", "--policy.temporal_ensemble_coeff=0.01"]},
+        "train": lambda config, size: [
+            "--policy.type=act", "--policy.pretrained_backbone_weights=null", "--policy.chunk_size=20",
+            "--policy.n_action_steps=20", "--policy.dim_model=256", "--policy.dim_feedforward=1024",
+            "--policy.optimizer_lr=1e-4", "--policy.optimizer_lr_backbone=1e-4"],
+    },
+    "diffusion": {
+        # ResNet-18 from scratch (group norm, as LeRobot requires without pretrained weights), a U-Net of
+        # 128/256/512 channels instead of 512/1024/2048, Diffusion Policy's simulation horizon (16 steps,
+        # 2 observations, 8 executed), no random crop (a fixed camera, as RT-1's random shift is off),
+        # DDIM with 10 denoising steps at inference. Settings: execute 8 actions per chunk, or 2.
+        "label": "Diffusion", "loss": "noise MSE",
+        "settings": {"n8": [], "n2": ["--policy.n_action_steps=2"]},
+        "train": lambda config, size: [
+            "--policy.type=diffusion", "--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true",
+            "--policy.crop_shape=null", "--policy.horizon=16", "--policy.n_action_steps=8",
+            "--policy.drop_n_last_frames=7", "--policy.down_dims=[128,256,512]",
+            "--policy.noise_scheduler_type=DDIM", "--policy.num_inference_steps=10"],
+    },
+}
 
 
 def trained_steps(out: Path) -> int:
@@ -32,89 +81,86 @@ def trained_steps(out: Path) -> int:
     return json.loads(state.read_text())["step"] if state.exists() else 0
 
 
-def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, seed: int, size: int) -> float:
+def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, seed: int, size: int, config: Path,
+          extra: tuple[str, ...] = ()) -> float:
     """Train ``policy`` for ``steps``; returns the training wall time in seconds (all legs together).
 
     A finished run is reused; a run with fewer steps is continued with ``lerobot-train --resume=true``
-    (weights, optimizer, RNG and data order restored; only dropout-type masks differ from one longer run),
-    its log appended.
+    (weights, optimizer, RNG and data order restored), its log appended.
     """
+    log = out.parent / f"{out.name}_train.log"
     done = trained_steps(out)
     if done >= steps:
         return json.loads((out / "wall_s.json").read_text())["wall_s"]
     if done:
-        log = out.parent / f"{out.name}_train.log"
         previous = json.loads((out / "wall_s.json").read_text())["wall_s"]
-        config = out / "checkpoints/last/pretrained_model/train_config.json"
         leg = out.parent / f"{out.name}_train_resume_{done}.log"
+        config = out / "checkpoints/last/pretrained_model/train_config.json"
         wall = previous + cli("lerobot-train", f"--config_path={config}", "--resume=true", f"--steps={steps}",
-                              f"--save_freq={steps}", log=leg)
+                              f"--save_freq={steps}", log=leg, echo=True)
         with open(log, "a") as f:
             f.write(leg.read_text())
         (out / "wall_s.json").write_text(json.dumps({"wall_s": wall, "legs": [previous, wall - previous]}))
         return wall
-    common = [f"--dataset.root={dataset}", f"--steps={steps}", f"--batch_size={batch_size}", f"--save_freq={steps}",
-              f"--output_dir={out}", f"--seed={seed}", f"--log_freq={min(25, steps)}"]
-    if policy == "rt1":
-        args = [f"--config_path={REPO / 'configs/metaworld_cpu.json'}", f"--policy.image_size=[{size},{size}]", *common]
-    else:  # LeRobot's ACT, sized for a CPU as RT-1 is: ResNet-18 as usual, transformer width 256 / feed-forward
-        # 1024 instead of 512 / 3200 (~2.5x faster steps); chunks of 20 for 50-80-step episodes; no ImageNet
-        # download (as RT-1); lr for a short schedule (10x its 1e-5 default, which is meant for ~100k steps)
-        args = ["--policy.type=act", f"--dataset.repo_id=local/{dataset.name}", "--dataset.video_backend=pyav",
-                "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.pretrained_backbone_weights=null",
-                "--policy.chunk_size=20", "--policy.n_action_steps=20", "--policy.dim_model=256",
-                "--policy.dim_feedforward=1024", "--policy.optimizer_lr=1e-4", "--policy.optimizer_lr_backbone=1e-4",
-                "--num_workers=1", *common]
+    if out.exists():  # a run stopped before its first checkpoint: start it again
+        shutil.rmtree(out)
+    args = [*POLICIES[policy]["train"](config, size), f"--dataset.repo_id=local/{dataset.name}",
+            f"--dataset.root={dataset}", "--dataset.video_backend=pyav", "--policy.device=cpu",
+            "--policy.push_to_hub=false", "--num_workers=1", f"--steps={steps}", f"--batch_size={batch_size}",
+            f"--save_freq={steps}", f"--output_dir={out}", f"--seed={seed}", f"--log_freq={min(25, steps)}", *extra]
     out.parent.mkdir(parents=True, exist_ok=True)
-    wall = cli("lerobot-train", *args, log=out.parent / f"{out.name}_train.log")
+    wall = cli("lerobot-train", *args, log=log, echo=True)
     (out / "wall_s.json").write_text(json.dumps({"wall_s": wall}))
     return wall
 
 
-def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, length: int, seed: int) -> dict:
-    """``lerobot-eval`` success rate of ``checkpoint`` in ``task``, one episode after another (seed, seed + 1, ...).
+def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: int, size: int | None,
+             setting: list[str]) -> dict:
+    """Success of ``checkpoint`` in ``task`` over ``episodes`` episodes (seeds EVAL_SEED, EVAL_SEED + 1, ...),
+    the policy fed frames resized to ``size`` (None: MetaWorld's 480x480, as plain ``lerobot-eval``).
 
-    One env at a time (``--eval.batch_size=1``): a vectorised batch steps (and renders) every env until the
-    slowest episode ends, so one failure costs 500 steps x batch size; one at a time, each episode stops
-    when it is solved. The episodes, seeds and success rate are the same either way.
-
-    Videos of the episodes land in ``out/videos``. (LeRobot 0.6.1's ``--eval.recording=true``, which would
-    skip the second render per step that the videos cost, drops MetaWorld's ``pixels/top`` camera.)
+    ``metaworld_eval.py`` (LeRobot's evaluation loop), one env at a time (``--eval.batch_size=1``): a
+    vectorised batch steps every env until the slowest episode ends, while one at a time each episode
+    stops when it is solved; the seeds and success rate are the same either way. Videos in ``out/videos``.
     """
     info_file = out / "eval_info.json"
     if not info_file.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
-        wall = cli("lerobot-eval", f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=metaworld",
-                   f"--env.task={task}", f"--env.episode_length={length}", f"--eval.n_episodes={episodes}",
-                   "--eval.batch_size=1", f"--seed={seed}",
-                   f"--output_dir={out}", log=out.parent / f"{out.name}.log")
-        (out / "wall_s.json").write_text(json.dumps({"wall_s": wall}))
-    overall = json.loads(info_file.read_text())["overall"]
-    result = {"success": overall["pc_success"] / 100, "episodes": overall["n_episodes"], "seed": seed}
-    if (out / "wall_s.json").exists():
-        result["wall_s"] = round(json.loads((out / "wall_s.json").read_text())["wall_s"], 1)
-    return result
+        start = time.time()
+        resize = [] if size is None else [f"--observation-size={size}"]
+        cli("python", str(Path(__file__).parent / "metaworld_eval.py"), *resize, f"--max-episode-steps={max_steps}",
+            f"--policy.path={checkpoint}", "--policy.device=cpu", *setting,
+            "--env.type=metaworld", f"--env.task={task}", f"--eval.n_episodes={episodes}", "--eval.batch_size=1",
+            f"--seed={EVAL_SEED}", f"--output_dir={out}", log=out.parent / f"{out.name}.log")
+        (out / "wall_s.json").write_text(json.dumps({"wall_s": round(time.time() - start, 1)}))
+    info = json.loads(info_file.read_text())
+    successes = [bool(s) for task_info in info["per_task"] for s in task_info["metrics"]["successes"]]
+    return {"success": sum(successes) / len(successes), "episodes": len(successes),
+            "seeds": list(range(EVAL_SEED, EVAL_SEED + len(successes))), "successes": successes,
+            "max_steps": max_steps, "wall_s": json.loads((out / "wall_s.json").read_text())["wall_s"]}
 
 
-def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int], length: int, out: Path) -> dict:
-    """RT-1 in ``task``'s env told ``instruction``, one episode per seed, at most ``length`` steps each.
+def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int], max_steps: int, size: int,
+                out: Path) -> dict:
+    """RT-1 in ``task``'s env told ``instruction``, one episode per seed, at most ``max_steps`` steps each.
 
-    LeRobot's own env, processors and policy, one env at a time; kept in ``out`` (JSON) and reused by a
-    re-run with the same instruction, seeds and step cap. Returns the success rate and the steps each
-    solved episode took.
+    LeRobot's env (with the frames and cap of ``metaworld_eval.py``), processors and policy; kept in
+    ``out`` (JSON) and reused by a re-run with the same instruction, seeds and cap.
     """
     if out.exists():
         kept = json.loads(out.read_text())
-        if (kept["instruction"], kept["seeds"], kept["max_steps"]) == (instruction, seeds, length):
+        if (kept["instruction"], kept["seeds"], kept["max_steps"]) == (instruction, seeds, max_steps):
             return kept
     import numpy as np
     import torch
     from lerobot.envs.metaworld import MetaworldEnv
     from lerobot.envs.utils import preprocess_observation
     from lerobot.policies.factory import make_pre_post_processors
+    from metaworld_eval import patch_metaworld_env
 
     from lerobot_rt1 import RT1Policy
 
+    patch_metaworld_env(max_steps, size)
     policy = RT1Policy.from_pretrained(checkpoint)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
     env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
@@ -123,7 +169,7 @@ def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int],
     for seed in seeds:
         observation, _ = env.reset(seed=seed)
         policy.reset()
-        for step in range(1, length + 1):
+        for step in range(1, max_steps + 1):
             batch = preprocess_observation({k: np.asarray(v)[None] for k, v in observation.items()})
             batch["task"] = [instruction]
             with torch.inference_mode():
@@ -135,7 +181,7 @@ def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int],
             if terminated or truncated:
                 break
     env.close()
-    result = {"task": task, "instruction": instruction, "seeds": seeds, "max_steps": length,
+    result = {"task": task, "instruction": instruction, "seeds": seeds, "max_steps": max_steps,
               "success": len(solved_in) / len(seeds), "solved_in_steps": solved_in,
               "wall_s": round(time.time() - start, 1)}
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -143,132 +189,246 @@ def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int],
     return result
 
 
-def write_results(results: dict, out: Path, results_dir: Path) -> None:
+def mean_success(evals: dict, tasks: list[str]) -> float | None:
+    """Mean success over ``tasks``; None until every task is evaluated."""
+    return sum(evals[t]["success"] for t in tasks) / len(tasks) if all(t in evals for t in tasks) else None
+
+
+def columns(results: dict) -> list[tuple[str, str, str]]:
+    """(policy, setting, label) of every policy setting in ``results``, in POLICIES order."""
+    out = []
+    for name, spec in POLICIES.items():
+        if name in results["policies"]:
+            for setting in spec["settings"]:
+                label = spec["label"] if len(spec["settings"]) == 1 else f"{spec['label']} ({setting})"
+                out.append((name, setting, label))
+    return out
+
+
+def write_results(results: dict, results_dir: Path) -> None:
+    """results.json, results.md and results.png from what is finished (unfinished cells say so)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     results_dir.mkdir(parents=True, exist_ok=True)
+    tasks, cols = results["tasks"], columns(results)
+    for name, entry in results["policies"].items():
+        entry["mean_success"] = {s: mean_success(entry["eval"].get(s, {}), tasks) for s in POLICIES[name]["settings"]}
     (results_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
-    tasks = results["tasks"]
-    policies = [(n, label) for n, label in (("rt1", "RT-1"), ("act", "ACT")) if n in results]  # ACT may be skipped
-    lines = ["| task | instruction | " + " | ".join(f"{label} success" for _, label in policies) + " |",
-             "|---|---|" + "---|" * len(policies)]
+
+    def cell(name: str, setting: str, task: str) -> str:
+        e = results["policies"][name]["eval"].get(setting, {}).get(task)
+        return f"{round(e['success'] * e['episodes'])}/{e['episodes']}" if e else "not run yet"
+
+    ev, size = results["eval"], results["size"]
+    lines = [f"Success on seeds {EVAL_SEED}-{EVAL_SEED + ev['episodes'] - 1} (no demonstration used them), "
+             f"episodes capped at {ev['max_steps']} steps for every policy, frames {size}x{size}.",
+             "", "| task | instruction | " + " | ".join(label for *_, label in cols) + " |",
+             "|---|---|" + "---|" * len(cols)]
     for task in tasks:
-        cells = [f"{results[n]['eval'][task]['success']:.0%} ({results[n]['eval'][task]['episodes']} ep)"
-                 for n, _ in policies]
-        lines.append(f"| {task} | {results['instructions'][task]} | " + " | ".join(cells) + " |")
-    swap, seen = results["language_swap"], results["seen_vs_unseen"]
-    lines += ["", f"Language check, RT-1 in `{swap['env_task']}` (at most {swap['right']['max_steps']} steps, "
-              f"{len(swap['right']['seeds'])} unseen seeds): its own instruction {swap['right']['success']:.0%}, "
-              f"the instruction of `{swap['wrong_task']}` {swap['wrong']['success']:.0%}.",
-              "", f"Generalisation, RT-1 in `{seen['task']}` (same loop): the demonstrations' own seeds "
-              f"{seen['seen']['success']:.0%}, unseen seeds {seen['unseen']['success']:.0%}."]
-    walls = ", ".join(f"{label} {results[n]['train_wall_s'] / 60:.1f} min" for n, label in policies)
-    lines += ["", f"Training: {results['steps']} steps, batch {results['batch_size']}; wall time {walls}."]
+        lines.append(f"| {task} | {results['instructions'][task]} | "
+                     + " | ".join(cell(n, s, task) for n, s, _ in cols) + " |")
+    means = [results["policies"][n]["mean_success"][s] for n, s, _ in cols]
+    lines.append("| **mean** | | " + " | ".join("-" if m is None else f"**{m:.0%}**" for m in means) + " |")
+    for check in results.get("language_swap", []):
+        lines += ["", f"Language swap, RT-1 in `{check['env_task']}`: its own instruction "
+                  f"{check['right']['success']:.0%}, the instruction of `{check['wrong_task']}` "
+                  f"{check['wrong']['success']:.0%} ({len(check['right']['seeds'])} unseen seeds)."]
+    for check in results.get("seen_vs_unseen", []):
+        lines += ["", f"Seen vs unseen, RT-1 in `{check['task']}`: the demonstrations' own seeds "
+                  f"{check['seen']['success']:.0%}, unseen seeds {check['unseen']['success']:.0%}."]
+    full = results.get("act_full_frames")
+    if full:
+        resized = results["policies"]["act"]["eval"]["chunk"].get(full["task"])
+        against = ""
+        if resized:
+            against = f", against {resized['success']:.0%} with the {size}x{size} frames it was trained on"
+        lines += ["", f"ACT fed MetaWorld's 480x480 frames (plain `lerobot-eval`, as in the three-task round) in "
+                  f"`{full['task']}`: {full['success']:.0%}{against}."]
+    scaling = results.get("scaling")
+    if scaling and scaling["runs"]:
+        runs = sorted(scaling["runs"].values(), key=lambda r: r["demos"])
+        points = ", ".join(f"{r['demos']} demos {r['success']:.0%}" for r in runs)
+        lines += ["", f"Data scaling, RT-1 on `{scaling['task']}` alone, {scaling['steps']} steps: {points}."]
+    walls = results["wall_s"]
+    parts = [f"recording {walls['record'] / 60:.1f} min"] + [
+        f"{POLICIES[n]['label']} training {w / 60:.1f} min" for n, w in walls.get("train", {}).items()] + [
+        f"{label} evaluation {walls['eval'][f'{n}/{s}'] / 60:.1f} min" for n, s, label in cols
+        if f"{n}/{s}" in walls.get("eval", {})]
+    lines += ["", f"Training: {results['steps']} steps, batch {results['batch_size']}, seed {results['seed']}. "
+              "Wall time (2 CPU cores): " + ", ".join(parts) + "."]
     (results_dir / "results.md").write_text("\n".join(lines) + "\n")
 
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    x = range(len(tasks))
-    width = 0.8 / len(policies)
-    for k, (name, label) in enumerate(policies):
-        shift = (k - (len(policies) - 1) / 2) * width
-        evals = [results[name]["eval"][t] for t in tasks]
-        bars = ax1.bar([i + shift for i in x], [e["success"] for e in evals], width, label=label)
-        ax1.bar_label(bars, [f"{round(e['success'] * e['episodes'])}/{e['episodes']}" if e["episodes"] else "-"
-                             for e in evals])
-    ax1.set_xticks(list(x), tasks, rotation=10)
-    ax1.set_ylim(0, 1.25)
-    ax1.set_ylabel("success rate")
-    ax1.legend(loc="upper center", ncol=2)
-    ax1.set_title("lerobot-eval success per task")
-    for name, _ in policies:
-        curve = results[name]["loss_curve"]
-        if curve:
-            label = f"{name.upper()} ({results[name]['loss_name']})"
-            ax2.plot([s for s, _ in curve], [v for _, v in curve], label=label)
-    ax2.set_xlabel("training step")
-    ax2.set_yscale("log")
-    ax2.legend()
-    ax2.set_title("training loss")
+    fig, axes = plt.subplots(1, 3, figsize=(17, 4.2), gridspec_kw={"width_ratios": [3, 1.2, 1]})
+    width = 0.8 / max(len(cols), 1)
+    for k, (name, setting, label) in enumerate(cols):
+        evals = results["policies"][name]["eval"].get(setting, {})
+        xs = [i + (k - (len(cols) - 1) / 2) * width for i, t in enumerate(tasks) if t in evals]
+        axes[0].bar(xs, [evals[t]["success"] for t in tasks if t in evals], width, label=label)
+    axes[0].set_xticks(range(len(tasks)), [t.removesuffix("-v3") for t in tasks], rotation=25, ha="right")
+    axes[0].set_ylim(0, 1.05)
+    axes[0].set_ylabel("success rate")
+    if cols:
+        axes[0].legend(fontsize=8, ncol=len(cols))
+    axes[0].set_title("success per task (lerobot-eval loop, unseen seeds)")
+    for name, entry in results["policies"].items():
+        if entry["loss_curve"]:
+            spec = POLICIES[name]
+            axes[1].plot(*zip(*entry["loss_curve"], strict=True), label=f"{spec['label']} ({spec['loss']})")
+    axes[1].set_xlabel("training step")
+    axes[1].set_yscale("log")
+    if axes[1].lines:
+        axes[1].legend(fontsize=8)
+    axes[1].set_title("training loss")
+    if scaling and scaling["runs"]:
+        points = sorted((int(n), r["success"]) for n, r in scaling["runs"].items())
+        axes[2].plot(*zip(*points, strict=True), marker="o")
+        axes[2].set_xscale("log")
+        axes[2].set_xticks([n for n, _ in points], [str(n) for n, _ in points])
+    axes[2].set_ylim(0, 1.05)
+    axes[2].set_xlabel("demonstrations")
+    axes[2].set_title(f"RT-1 data scaling ({scaling['task'] if scaling else 'not run yet'})")
     fig.tight_layout()
-    fig.savefig(results_dir / "results.png", dpi=110)
-    print((results_dir / "results.md").read_text())
+    fig.savefig(results_dir / "results.png", dpi=100)
+    plt.close(fig)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", type=Path, default=REPO / "outputs/metaworld", help="datasets, runs, eval logs")
-    parser.add_argument("--results", type=Path, default=REPO / "results/metaworld", help="tables and plot")
-    parser.add_argument("--tasks", nargs="+", default=TASKS)
+    parser.add_argument("--out", type=Path, default=REPO / "outputs/metaworld_mt10", help="datasets, runs, evaluations")
+    parser.add_argument("--results", type=Path, default=REPO / "results/metaworld_mt10", help="tables and plots")
+    parser.add_argument("--tasks", nargs="+", default=["mt10"], help="task names, or mt3 / mt10")
+    parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=list(POLICIES))
+    parser.add_argument("--config", type=Path, default=REPO / "configs/metaworld_mt10.json", help="RT-1's config")
     parser.add_argument("--episodes", type=int, default=20, help="demonstrations per task")
+    parser.add_argument("--record-max-steps", type=int, default=250,
+                        help="expert episodes not solved within this many steps are skipped (and counted)")
     parser.add_argument("--size", type=int, default=96, help="stored frame size (= RT-1 image_size)")
-    parser.add_argument("--steps", type=int, default=4000)
+    parser.add_argument("--steps", type=int, default=6000)
     parser.add_argument("--batch-size", type=int, default=16)
-    parser.add_argument("--eval-episodes", type=int, default=10)
-    parser.add_argument("--eval-length", type=int, default=150,
-                        help="step cap of the closed-loop checks (lerobot-eval's MetaWorld episodes are 500 steps)")
     parser.add_argument("--seed", type=int, default=1000)
-    parser.add_argument("--skip-act", action="store_true")
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--eval-max-steps", type=int, default=250, help="step cap of every evaluation episode")
+    parser.add_argument("--swap", nargs="*",
+                        default=["drawer-open-v3:drawer-close-v3", "window-open-v3:window-close-v3"],
+                        help="ENV_TASK:OTHER_TASK pairs: RT-1 in ENV_TASK told OTHER_TASK's instruction")
+    parser.add_argument("--seen", nargs="*", default=["reach-v3", "push-v3"], help="tasks of the seen/unseen check")
+    parser.add_argument("--act-check", default="button-press-topdown-v3",
+                        help="task where ACT is also evaluated on full 480x480 frames (empty: skip)")
+    parser.add_argument("--scaling-task", default="reach-v3")
+    parser.add_argument("--scaling-demos", nargs="*", type=int, default=[10, 25, 50, 100])
+    parser.add_argument("--scaling-steps", type=int, default=3000)
+    parser.add_argument("--until", choices=["record", "train", "eval", "checks", "scaling"], default="scaling",
+                        help="stop after this stage")
     args = parser.parse_args()
 
-    sys.path.insert(0, str(Path(__file__).parent))
     from lerobot.envs.metaworld import TASK_DESCRIPTIONS
     from record_metaworld_demos import record
 
+    tasks = [t for name in args.tasks for t in TASK_SETS.get(name, [name])]
+    unknown = sorted(set(tasks) - set(TASK_DESCRIPTIONS))
+    if unknown:
+        raise SystemExit(f"unknown MetaWorld task(s) {unknown}; known: {sorted(TASK_DESCRIPTIONS)}, "
+                         f"or a set: {list(TASK_SETS)}")
+    if args.act_check and args.act_check not in tasks:
+        raise SystemExit(f"--act-check {args.act_check} is not one of the tasks {tasks}")
     args.out.mkdir(parents=True, exist_ok=True)
     dataset = args.out / "dataset"
     if not (dataset / "meta/info.json").exists():
-        record(dataset, args.tasks, args.episodes, args.size, max_steps=200, seed=0)
-    results = {"tasks": args.tasks, "instructions": {t: TASK_DESCRIPTIONS[t] for t in args.tasks},
-               "steps": args.steps, "batch_size": args.batch_size, "seed": args.seed,
-               "recording": json.loads((dataset / "recording_summary.json").read_text())}
-    eval_seed = 10_000  # eval episodes use seeds the demonstrations (0..) never saw
-    for name in ("rt1", "act"):
-        if name == "act" and args.skip_act:
-            continue
-        wall = train(name, dataset, args.out / name, args.steps, args.batch_size, args.seed, args.size)
-        checkpoint = args.out / name / "checkpoints/last/pretrained_model"
-        results[name] = {
-            "train_wall_s": round(wall, 1),
-            "loss_curve": losses(args.out / f"{name}_train.log", min(25, args.steps)),
-            "loss_name": "token cross-entropy" if name == "rt1" else "L1 + KL",
-            "eval": {t: evaluate(checkpoint, t, args.out / f"eval_{name}_{args.steps}_{t}", args.eval_episodes,
-                                 args.eval_length, eval_seed) for t in args.tasks},
-        }
-    (args.results / "eval").mkdir(parents=True, exist_ok=True)  # per-episode successes and rewards
-    for name in [n for n in ("rt1", "act") if n in results]:
-        for t in args.tasks:
-            run = args.out / f"eval_{name}_{args.steps}_{t}"
-            shutil.copy(run / "eval_info.json", args.results / f"eval/{name}_{args.steps}_{t}.json")
-            frames = args.results / f"frames_{name}_{args.steps}_{t}.jpg"
-            if not frames.exists() or frames.stat().st_mtime < (run / "eval_info.json").stat().st_mtime:
-                first_and_last_frames(run / "videos", frames)  # (re)made when its evaluation is newer
-    # RT-1 in one task's env, given its own instruction and then another task's (unseen seeds), and
-    # RT-1 on the seeds its demonstrations came from against unseen ones (does it fit, does it generalise?)
-    checkpoint = args.out / "rt1/checkpoints/last/pretrained_model"
-    run = args.out / f"closed_loop_{args.steps}"
-    env_task = args.tasks[1] if len(args.tasks) > 1 else args.tasks[0]
-    wrong_task = args.tasks[-1] if len(args.tasks) > 1 else next(t for t in TASK_DESCRIPTIONS if t != env_task)
-    unseen = list(range(eval_seed, eval_seed + args.eval_episodes))
-    results["language_swap"] = {
-        "env_task": env_task, "wrong_task": wrong_task,
-        "right": closed_loop(checkpoint, env_task, TASK_DESCRIPTIONS[env_task], unseen, args.eval_length,
-                             run / f"{env_task}_right.json"),
-        "wrong": closed_loop(checkpoint, env_task, TASK_DESCRIPTIONS[wrong_task], unseen, args.eval_length,
-                             run / f"{env_task}_wrong.json"),
-    }
-    task = args.tasks[0]
-    seen = results["recording"]["tasks"][task]["seeds"][: args.eval_episodes]
-    results["seen_vs_unseen"] = {
-        "task": task,
-        "seen": closed_loop(checkpoint, task, TASK_DESCRIPTIONS[task], seen, args.eval_length,
-                            run / f"{task}_seen.json"),
-        "unseen": closed_loop(checkpoint, task, TASK_DESCRIPTIONS[task], unseen, args.eval_length,
-                              run / f"{task}_unseen.json"),
-    }
-    write_results(results, args.out, args.results)
+        if dataset.exists():  # a recording that stopped half-way
+            shutil.rmtree(dataset)
+        record(dataset, tasks, args.episodes, args.size, max_steps=args.record_max_steps, seed=0)
+    recording = json.loads((dataset / "recording_summary.json").read_text())
+    if list(recording["tasks"]) != tasks or recording["size"] != args.size:
+        raise SystemExit(f"{dataset} holds tasks {list(recording['tasks'])} at {recording['size']} px, not {tasks} "
+                         f"at {args.size} px: choose another --out")
+    results = {"tasks": tasks, "instructions": {t: TASK_DESCRIPTIONS[t] for t in tasks}, "steps": args.steps,
+               "batch_size": args.batch_size, "seed": args.seed, "size": args.size,
+               "eval": {"episodes": args.eval_episodes, "max_steps": args.eval_max_steps, "first_seed": EVAL_SEED},
+               "recording": recording, "policies": {},
+               "wall_s": {"record": recording["wall_s"], "train": {}, "eval": {}}}
+    write_results(results, args.results)
+    if args.until == "record":
+        return
+
+    def checkpoint(name: str) -> Path:
+        return args.out / name / "checkpoints/last/pretrained_model"
+
+    for name in args.policies:  # train everything first: an evaluation needs no other policy
+        wall = train(name, dataset, args.out / name, args.steps, args.batch_size, args.seed, args.size, args.config)
+        results["wall_s"]["train"][name] = round(wall, 1)
+        results["policies"][name] = {"label": POLICIES[name]["label"], "train_wall_s": round(wall, 1),
+                                     "loss_name": POLICIES[name]["loss"], "eval": {},
+                                     "loss_curve": losses(args.out / f"{name}_train.log", min(25, args.steps))}
+        write_results(results, args.results)
+    if args.until == "train":
+        return
+
+    (args.results / "eval").mkdir(parents=True, exist_ok=True)
+    for name in args.policies:
+        for setting, overrides in POLICIES[name]["settings"].items():
+            evals = results["policies"][name]["eval"].setdefault(setting, {})
+            for task in tasks:
+                run = args.out / "eval" / f"{name}_{setting}_{args.steps}" / task
+                evals[task] = evaluate(checkpoint(name), task, run, args.eval_episodes, args.eval_max_steps,
+                                       args.size, overrides)
+                results["wall_s"]["eval"][f"{name}/{setting}"] = round(sum(e["wall_s"] for e in evals.values()), 1)
+                shutil.copy(run / "eval_info.json", args.results / f"eval/{name}_{setting}_{task}.json")
+                first_and_last_frames(run / "videos", args.results / f"frames/{name}_{setting}_{task}.jpg", size=100)
+                write_results(results, args.results)
+    if args.until == "eval":
+        return
+
+    if "rt1" in args.policies:
+        results["language_swap"], results["seen_vs_unseen"] = [], []
+        unseen = list(range(EVAL_SEED, EVAL_SEED + args.eval_episodes))
+        checks = args.out / f"checks_{args.steps}"
+        for pair in args.swap:
+            env_task, wrong_task = pair.split(":")
+            right, wrong = (closed_loop(checkpoint("rt1"), env_task, TASK_DESCRIPTIONS[t], unseen,
+                                        args.eval_max_steps, args.size, checks / f"{env_task}_told_{t}.json")
+                            for t in (env_task, wrong_task))
+            results["language_swap"].append({"env_task": env_task, "wrong_task": wrong_task, "right": right,
+                                             "wrong": wrong})
+            write_results(results, args.results)
+        for task in args.seen:
+            seen_seeds = recording["tasks"][task]["seeds"][: args.eval_episodes]
+            seen, new = (closed_loop(checkpoint("rt1"), task, TASK_DESCRIPTIONS[task], seeds, args.eval_max_steps,
+                                     args.size, checks / f"{task}_{kind}.json")
+                         for kind, seeds in (("seen", seen_seeds), ("unseen", unseen)))
+            results["seen_vs_unseen"].append({"task": task, "seen": seen, "unseen": new})
+            write_results(results, args.results)
+    if "act" in args.policies and args.act_check:
+        # the three-task round's ACT hovered beside the button: plain lerobot-eval fed it MetaWorld's 480x480
+        # frames after training on 96x96 ones (LeRobot's ACT does not resize). The same model both ways:
+        run = args.out / "eval" / f"act_chunk_{args.steps}_480px" / args.act_check
+        results["act_full_frames"] = {"task": args.act_check, "setting": "chunk", **evaluate(
+            checkpoint("act"), args.act_check, run, args.eval_episodes, args.eval_max_steps, None, [])}
+        write_results(results, args.results)
+    if args.until == "checks" or not args.scaling_demos:
+        return
+
+    # RT-1 on one task alone, from the first N of one recording's demonstrations, at fixed steps
+    task = args.scaling_task
+    scaling_data = args.out / f"scaling_{task}"
+    if not (scaling_data / "meta/info.json").exists():
+        if scaling_data.exists():
+            shutil.rmtree(scaling_data)
+        record(scaling_data, [task], max(args.scaling_demos), args.size, max_steps=args.record_max_steps, seed=0)
+    results["scaling"] = {"task": task, "steps": args.scaling_steps, "runs": {},
+                          "recording": json.loads((scaling_data / "recording_summary.json").read_text())}
+    for n in sorted(args.scaling_demos):
+        out = args.out / f"scaling_{task}_runs" / f"demos_{n}"
+        episodes = "[" + ",".join(map(str, range(n))) + "]"
+        wall = train("rt1", scaling_data, out, args.scaling_steps, args.batch_size, args.seed, args.size, args.config,
+                     extra=(f"--dataset.episodes={episodes}",))
+        run = args.out / f"scaling_{task}_runs" / f"eval_demos_{n}"
+        result = evaluate(out / "checkpoints/last/pretrained_model", task, run, args.eval_episodes,
+                          args.eval_max_steps, args.size, [])
+        results["scaling"]["runs"][str(n)] = {**result, "demos": n, "train_wall_s": round(wall, 1)}
+        write_results(results, args.results)
 
 
 if __name__ == "__main__":

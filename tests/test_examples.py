@@ -45,24 +45,66 @@ def test_pusht_quickstart(tmp_path):
 
 
 def test_metaworld_multitask_smoke(tmp_path):
-    run("metaworld_multitask.py", f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", "--tasks", "reach-v3",
-        "--episodes=2", "--size=64", "--steps=2", "--batch-size=2", "--eval-episodes=1", "--eval-length=5")
+    # every stage of the MT10 study (record, train RT-1 / ACT / Diffusion, evaluate each setting, the
+    # checks, data scaling), CI-sized; then a second run reuses every stage instead of redoing it
+    args = [f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", "--tasks", "reach-v3", "--episodes=2",
+            "--size=64", "--steps=2", "--batch-size=2", "--eval-episodes=1", "--eval-max-steps=4",
+            "--swap", "reach-v3:push-v3", "--seen", "reach-v3", "--act-check=reach-v3", "--scaling-demos", "1", "2",
+            "--scaling-steps=2"]
+    run("metaworld_multitask.py", *args)
     results = json.loads((tmp_path / "res/results.json").read_text())
     assert results["recording"]["tasks"]["reach-v3"]["episodes"] == 2
-    assert len(results["recording"]["tasks"]["reach-v3"]["seeds"]) == 2
-    swap, seen = results["language_swap"], results["seen_vs_unseen"]
-    assert swap["env_task"] == "reach-v3" and swap["wrong_task"] != "reach-v3"
-    assert swap["right"]["instruction"] != swap["wrong"]["instruction"]
+    assert results["eval"] == {"episodes": 1, "max_steps": 4, "first_seed": 10_000}
+    for name, settings in (("rt1", ["default"]), ("act", ["chunk", "ensemble"]), ("diffusion", ["n8", "n2"])):
+        entry = results["policies"][name]
+        assert list(entry["eval"]) == settings and len(entry["loss_curve"]) >= 1
+        for setting in settings:
+            e = entry["eval"][setting]["reach-v3"]
+            assert e["episodes"] == 1 and e["seeds"] == [10_000] and e["max_steps"] == 4
+            assert entry["mean_success"][setting] == e["success"]
+            assert (tmp_path / f"res/frames/{name}_{setting}_reach-v3.jpg").stat().st_size > 1000
+    table = (tmp_path / "res/results.md").read_text()
+    [swap], [seen] = results["language_swap"], results["seen_vs_unseen"]
+    assert (swap["env_task"], swap["wrong_task"]) == ("reach-v3", "push-v3")
+    assert swap["right"]["instruction"] != swap["wrong"]["instruction"] and swap["right"]["max_steps"] == 4
     assert seen["seen"]["seeds"] == results["recording"]["tasks"]["reach-v3"]["seeds"][:1]
     assert seen["unseen"]["seeds"] == [10_000]
-    for check in (swap["right"], swap["wrong"], seen["seen"], seen["unseen"]):
-        assert check["max_steps"] == 5 and 0.0 <= check["success"] <= 1.0
-    for name in ("rt1", "act"):
-        assert results[name]["eval"]["reach-v3"]["episodes"] == 1
-        assert len(results[name]["loss_curve"]) >= 1
-    assert (tmp_path / "res/results.png").stat().st_size > 1000
-    assert (tmp_path / "res/frames_rt1_2_reach-v3.jpg").stat().st_size > 1000  # first/last eval frames
-    assert "| reach-v3 |" in (tmp_path / "res/results.md").read_text()
+    full = results["act_full_frames"]
+    assert full["task"] == "reach-v3" and full["episodes"] == 1 and "480x480 frames" in table
+    assert set(results["scaling"]["runs"]) == {"1", "2"} and results["scaling"]["runs"]["2"]["demos"] == 2
+    trained = tmp_path / "mw/scaling_reach-v3_runs/demos_1/checkpoints/last/pretrained_model/train_config.json"
+    assert json.loads(trained.read_text())["dataset"]["episodes"] == [0]
+    assert "| reach-v3 | Reach a goal position |" in table and "ACT (ensemble)" in table and "Diffusion (n2)" in table
+    assert "capped at 4 steps" in table and "Data scaling" in table
+    assert (tmp_path / "res/results.png").stat().st_size > 10_000
+    again = run("metaworld_multitask.py", *args)
+    assert "lerobot-train" not in again and "metaworld_eval.py" not in again  # all cached
+
+
+def test_metaworld_eval_frames(tmp_path):
+    # the patched env: videos get the observation's own frame (equal to a fresh render), the policy the
+    # recorder's resize of it, and episodes the cap
+    script = f"""
+import sys; sys.path.insert(0, {str(EXAMPLES)!r})
+import numpy as np
+from lerobot.envs.metaworld import MetaworldEnv
+from metaworld_eval import patch_metaworld_env
+from record_metaworld_demos import resize
+patch_metaworld_env(max_episode_steps=7, observation_size=64)
+env = MetaworldEnv(task="reach-v3", obs_type="pixels_agent_pos")
+obs, _ = env.reset(seed=3)
+assert env._max_episode_steps == 7 and env.observation_space["pixels"].shape == (64, 64, 3)
+for _ in range(3):
+    obs, *_ = env.step(env.action_space.sample())
+frame = env.render()
+fresh = np.flip(env._env.render(), (0, 1))
+assert frame.shape == (480, 480, 3) and np.array_equal(frame, fresh), "video frame differs from a render"
+assert obs["pixels"].shape == (64, 64, 3) and np.array_equal(obs["pixels"], resize(fresh, 64))
+print("patch ok")
+"""
+    proc = scheduling.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
+                          env={**__import__("os").environ, "MUJOCO_GL": "egl"})
+    assert proc.returncode == 0 and "patch ok" in proc.stdout, proc.stdout + proc.stderr
 
 
 def test_rt1_data_contract_and_load_pretrained(tmp_path):
@@ -75,23 +117,28 @@ def test_rt1_data_contract_and_load_pretrained(tmp_path):
     assert "11-d actions" in loaded and "step 1: action" in loaded
 
 
-def test_metaworld_results_without_act(tmp_path):
-    # a study run with --skip-act: no ACT column, legend or wall time, rather than "nan% (0 ep)"
-    import sys
-
+def test_metaworld_results_pending_and_skipped(tmp_path):
+    # a study stopped half-way (and without ACT / Diffusion): unfinished cells say so, no "nan", no empty legend
     sys.path.insert(0, str(EXAMPLES))
     from metaworld_multitask import write_results
 
-    check = {"max_steps": 5, "seeds": [10_000], "success": 1.0}
-    results = {"tasks": ["reach-v3"], "instructions": {"reach-v3": "Reach a goal position"}, "steps": 2,
-               "batch_size": 2, "rt1": {"train_wall_s": 60.0, "loss_curve": [(1, 5.0), (2, 4.0)],
-                                        "loss_name": "token cross-entropy",
-                                        "eval": {"reach-v3": {"success": 0.5, "episodes": 2}}},
-               "language_swap": {"env_task": "reach-v3", "wrong_task": "drawer-close-v3", "right": check,
-                                 "wrong": check},
-               "seen_vs_unseen": {"task": "reach-v3", "seen": check, "unseen": check}}
-    write_results(results, tmp_path, tmp_path / "res")
+    results = {"tasks": ["reach-v3", "push-v3"], "instructions": {"reach-v3": "Reach a goal position",
+                                                                  "push-v3": "Push the puck to a goal"},
+               "steps": 2, "batch_size": 2, "seed": 1, "size": 64,
+               "eval": {"episodes": 2, "max_steps": 5, "first_seed": 10_000}, "recording": {},
+               "policies": {"rt1": {"label": "RT-1", "train_wall_s": 60.0, "loss_curve": [(1, 5.0), (2, 4.0)],
+                                    "loss_name": "token cross-entropy",
+                                    "eval": {"default": {"reach-v3": {"success": 0.5, "episodes": 2, "wall_s": 30}}}}},
+               "wall_s": {"record": 120.0, "train": {"rt1": 60.0}, "eval": {"rt1/default": 30.0}}}
+    write_results(results, tmp_path / "res")
     table = (tmp_path / "res/results.md").read_text()
-    assert "| task | instruction | RT-1 success |\n" in table and "ACT" not in table and "nan" not in table
-    assert "| reach-v3 | Reach a goal position | 50% (2 ep) |" in table
+    assert "| task | instruction | RT-1 |\n" in table and "ACT" not in table and "nan" not in table
+    assert "| reach-v3 | Reach a goal position | 1/2 |" in table
+    assert "| push-v3 | Push the puck to a goal | not run yet |" in table
+    assert "| **mean** | | - |" in table and "RT-1 evaluation 0.5 min" in table
+    written = json.loads((tmp_path / "res/results.json").read_text())
+    assert written["policies"]["rt1"]["mean_success"] == {"default": None}
+    results["policies"]["rt1"]["eval"]["default"]["push-v3"] = {"success": 1.0, "episodes": 2, "wall_s": 30}
+    write_results(results, tmp_path / "res")
+    assert "| **mean** | | **75%** |" in (tmp_path / "res/results.md").read_text()
     assert (tmp_path / "res/results.png").stat().st_size > 1000

@@ -1,0 +1,85 @@
+"""`lerobot-eval` for MetaWorld at half the CPU, with the frames every policy was trained on.
+
+    MUJOCO_GL=egl python examples/metaworld_eval.py --observation-size=96 --max-episode-steps=250 \
+        --policy.path=outputs/train/checkpoints/last/pretrained_model --env.type=metaworld \
+        --env.task=reach-v3 --eval.n_episodes=10 --eval.batch_size=1 --seed=10000 --output_dir=outputs/eval
+
+Every other argument is `lerobot-eval`'s, and LeRobot's own evaluation loop runs. What changes:
+
+- The episode videos reuse the frame that was rendered for the policy's observation. `lerobot-eval`
+  renders the scene a second time for each video frame, and a 480x480 MuJoCo frame costs ~110 ms on
+  2 CPU cores; the scene has not moved in between, so the pixels are the same (`tests/test_examples.py`
+  checks this), at half the cost.
+- `--observation-size=N` hands the policy the 480x480 frame resized to NxN with the resize
+  `record_metaworld_demos.py` stored its demonstrations with, so a policy sees in evaluation the pixels
+  it was trained on. RT-1 resizes to its `image_size` itself with the same resize (for RT-1 this only
+  rounds to uint8 first, as its demonstrations were rounded); LeRobot's ACT has no resize and would be
+  fed 480x480 frames after training on 96x96 ones, and Diffusion Policy's `resize_shape` resizes with
+  antialiasing, other pixels than the demonstrations'. The videos keep the full frame.
+- `--max-episode-steps=N` ends an episode after N steps instead of MetaWorld's fixed 500 (LeRobot
+  0.6.1's `--env.episode_length` does not reach `MetaworldEnv`). A solved episode ends when it is
+  solved either way, so a cap changes only how long a failure may keep trying; use the same cap for
+  every policy you compare.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from lerobot.envs.metaworld import MetaworldEnv
+
+sys.path.insert(0, str(Path(__file__).parent))
+from record_metaworld_demos import resize  # noqa: E402
+
+
+def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: int | None = None) -> None:
+    """Change ``MetaworldEnv`` in this process (and the env workers it forks): ``render()`` returns the
+    full frame of the latest observation instead of rendering again, episodes last at most
+    ``max_episode_steps`` (None: MetaWorld's 500), and the ``pixels`` observation is resized to
+    ``observation_size`` squared (None: 480x480 as rendered)."""
+    if not hasattr(MetaworldEnv, "_lerobot_methods"):
+        MetaworldEnv._lerobot_methods = (MetaworldEnv.__init__, MetaworldEnv._format_raw_obs, MetaworldEnv.render)
+    init, format_obs, render_scene = MetaworldEnv._lerobot_methods
+
+    def __init__(self, *args, **kwargs):
+        if observation_size is not None:
+            kwargs.update(observation_width=observation_size, observation_height=observation_size)
+        init(self, *args, **kwargs)
+        if max_episode_steps is not None:
+            self._max_episode_steps = max_episode_steps
+
+    def _format_raw_obs(self, raw_obs):
+        observation = format_obs(self, raw_obs)
+        self._observed_frame = observation["pixels"].copy()  # already flipped as render() flips it
+        if observation_size is not None:
+            observation["pixels"] = resize(observation["pixels"], observation_size)
+        return observation
+
+    def render(self):
+        frame = getattr(self, "_observed_frame", None)
+        return frame if frame is not None else render_scene(self)
+
+    MetaworldEnv.__init__, MetaworldEnv._format_raw_obs, MetaworldEnv.render = __init__, _format_raw_obs, render
+
+
+def main(argv: list[str]) -> None:
+    options = {"--max-episode-steps": None, "--observation-size": None}
+    rest = []
+    for arg in argv:
+        name, _, value = arg.partition("=")
+        if name in options:
+            if not value.isdigit() or int(value) < 1:
+                raise SystemExit(f"{name} must be a positive integer, got {value!r}")
+            options[name] = int(value)
+        else:
+            rest.append(arg)
+    patch_metaworld_env(options["--max-episode-steps"], options["--observation-size"])
+    from lerobot.scripts.lerobot_eval import main as lerobot_eval
+
+    sys.argv = [sys.argv[0], *rest]
+    lerobot_eval()
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
