@@ -225,13 +225,15 @@ def write_results(results: dict, results_dir: Path) -> None:
     ev, size = results["eval"], results["size"]
     lines = [f"Success on seeds {EVAL_SEED}-{EVAL_SEED + ev['episodes'] - 1} (no demonstration used them), "
              f"episodes capped at {ev['max_steps']} steps for every policy, frames {size}x{size}.",
-             "", "| task | instruction | " + " | ".join(label for *_, label in cols) + " |",
-             "|---|---|" + "---|" * len(cols)]
+             "", "| task | instruction | " + " | ".join(["demonstrations", *(label for *_, label in cols)]) + " |",
+             "|---|---|---|" + "---|" * len(cols)]
     for task in tasks:
+        recorded = results["recording"]["tasks"].get(task, {})
+        demos = f"{recorded['episodes']} ({recorded['expert_failures_skipped']} skipped)" if recorded else "-"
         lines.append(f"| {task} | {results['instructions'][task]} | "
-                     + " | ".join(cell(n, s, task) for n, s, _ in cols) + " |")
+                     + " | ".join([demos, *(cell(n, s, task) for n, s, _ in cols)]) + " |")
     means = [results["policies"][n]["mean_success"][s] for n, s, _ in cols]
-    lines.append("| **mean** | | " + " | ".join("-" if m is None else f"**{m:.0%}**" for m in means) + " |")
+    lines.append("| **mean** | | | " + " | ".join("-" if m is None else f"**{m:.0%}**" for m in means) + " |")
     for check in results.get("language_swap", []):
         lines += ["", f"Language swap, RT-1 in `{check['env_task']}`: its own instruction "
                   f"{check['right']['success']:.0%}, the instruction of `{check['wrong_task']}` "

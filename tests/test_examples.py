@@ -125,20 +125,21 @@ def test_metaworld_results_pending_and_skipped(tmp_path):
     results = {"tasks": ["reach-v3", "push-v3"], "instructions": {"reach-v3": "Reach a goal position",
                                                                   "push-v3": "Push the puck to a goal"},
                "steps": 2, "batch_size": 2, "seed": 1, "size": 64,
-               "eval": {"episodes": 2, "max_steps": 5, "first_seed": 10_000}, "recording": {},
+               "eval": {"episodes": 2, "max_steps": 5, "first_seed": 10_000},
+               "recording": {"tasks": {"reach-v3": {"episodes": 20, "expert_failures_skipped": 1}}},
                "policies": {"rt1": {"label": "RT-1", "train_wall_s": 60.0, "loss_curve": [(1, 5.0), (2, 4.0)],
                                     "loss_name": "token cross-entropy",
                                     "eval": {"default": {"reach-v3": {"success": 0.5, "episodes": 2, "wall_s": 30}}}}},
                "wall_s": {"record": 120.0, "train": {"rt1": 60.0}, "eval": {"rt1/default": 30.0}}}
     write_results(results, tmp_path / "res")
     table = (tmp_path / "res/results.md").read_text()
-    assert "| task | instruction | RT-1 |\n" in table and "ACT" not in table and "nan" not in table
-    assert "| reach-v3 | Reach a goal position | 1/2 |" in table
-    assert "| push-v3 | Push the puck to a goal | not run yet |" in table
-    assert "| **mean** | | - |" in table and "RT-1 evaluation 0.5 min" in table
+    assert "| task | instruction | demonstrations | RT-1 |\n" in table and "ACT" not in table and "nan" not in table
+    assert "| reach-v3 | Reach a goal position | 20 (1 skipped) | 1/2 |" in table
+    assert "| push-v3 | Push the puck to a goal | - | not run yet |" in table
+    assert "| **mean** | | | - |" in table and "RT-1 evaluation 0.5 min" in table
     written = json.loads((tmp_path / "res/results.json").read_text())
     assert written["policies"]["rt1"]["mean_success"] == {"default": None}
     results["policies"]["rt1"]["eval"]["default"]["push-v3"] = {"success": 1.0, "episodes": 2, "wall_s": 30}
     write_results(results, tmp_path / "res")
-    assert "| **mean** | | **75%** |" in (tmp_path / "res/results.md").read_text()
+    assert "| **mean** | | | **75%** |" in (tmp_path / "res/results.md").read_text()
     assert (tmp_path / "res/results.png").stat().st_size > 1000
