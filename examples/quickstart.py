@@ -64,6 +64,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20, help="demonstrations to record")
     parser.add_argument("--steps", type=int, default=None, help="training steps (default: the config's)")
     parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--eval-max-steps", type=int, default=None,
+                        help="end an unsolved episode after this many steps (default: plain lerobot-eval, 500); "
+                             "runs LeRobot's evaluation loop through metaworld_eval.py")
     parser.add_argument("--seed", type=int, default=1000, help="training seed")
     parser.add_argument("--config", type=Path, default=REPO / "configs/quickstart.json")
     parser.add_argument("--dataset", type=Path, help="use this earlier recording instead of recording again")
@@ -105,7 +108,9 @@ def main() -> None:
 
     print(f"[3/4] Evaluating with lerobot-eval: {args.eval_episodes} episodes, seeds {EVAL_SEED}.."
           f"{EVAL_SEED + args.eval_episodes - 1}", flush=True)
-    walls["eval_s"] = round(cli("lerobot-eval", f"--policy.path={checkpoint}", "--policy.device=cpu",
+    capped = [] if args.eval_max_steps is None else [
+        "python", str(Path(__file__).parent / "metaworld_eval.py"), f"--max-episode-steps={args.eval_max_steps}"]
+    walls["eval_s"] = round(cli(*(capped or ["lerobot-eval"]), f"--policy.path={checkpoint}", "--policy.device=cpu",
                                 "--env.type=metaworld", f"--env.task={args.task}",
                                 f"--eval.n_episodes={args.eval_episodes}", "--eval.batch_size=1",
                                 f"--seed={EVAL_SEED}", f"--output_dir={out / 'eval'}", log=out / "eval.log",

@@ -21,8 +21,10 @@ def run(script: str, *args: str, timeout: int = 900) -> str:
 
 
 def test_quickstart_main_job(tmp_path):
-    # What `bash scripts/quickstart.sh` runs (MetaWorld button-press), with 2 demos, 2 steps, 1 episode.
-    out = run("quickstart.py", f"--output-dir={tmp_path / 'qs'}", "--episodes=2", "--steps=2", "--eval-episodes=1")
+    # What `bash scripts/quickstart.sh` runs (MetaWorld button-press), with 2 demos, 2 steps, 1 episode of at
+    # most 5 steps (the README's command runs plain lerobot-eval, 500 steps).
+    out = run("quickstart.py", f"--output-dir={tmp_path / 'qs'}", "--episodes=2", "--steps=2", "--eval-episodes=1",
+              "--eval-max-steps=5")
     for stage in ("[1/4] Recording", "[2/4] Training", "[3/4] Evaluating", "[4/4] Drawing"):
         assert stage in out
     assert "picture:" in out and "checkpoint:" in out and "videos:" in out
