@@ -321,7 +321,7 @@ def main() -> None:
                         help="task where ACT is also evaluated on full 480x480 frames (empty: skip)")
     parser.add_argument("--scaling-task", default="reach-v3")
     parser.add_argument("--scaling-demos", nargs="*", type=int, default=[10, 25, 50, 100])
-    parser.add_argument("--scaling-steps", type=int, default=3000)
+    parser.add_argument("--scaling-steps", type=int, default=2000)
     parser.add_argument("--until", choices=["record", "train", "eval", "checks", "scaling"], default="scaling",
                         help="stop after this stage")
     args = parser.parse_args()
