@@ -51,7 +51,7 @@ def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: 
 
     def _format_raw_obs(self, raw_obs):
         observation = format_obs(self, raw_obs)
-        self._observed_frame = observation["pixels"].copy()  # already flipped as render() flips it
+        self._observed_frame = observation["pixels"]  # LeRobot's own copy, flipped as render() flips it
         if observation_size is not None:
             observation["pixels"] = resize(observation["pixels"], observation_size)
         return observation
