@@ -16,6 +16,8 @@ Every other argument is `lerobot-eval`'s, and LeRobot's own evaluation loop runs
   rounds to uint8 first, as its demonstrations were rounded); LeRobot's ACT has no resize and would be
   fed 480x480 frames after training on 96x96 ones, and Diffusion Policy's `resize_shape` resizes with
   antialiasing, other pixels than the demonstrations'. The videos keep the full frame.
+  `--observation-crop=TOP,LEFT,HEIGHT,WIDTH` keeps that window of the frame before the resize, as
+  `record_metaworld_demos.py --crop` did.
 - `--max-episode-steps=N` ends an episode after N steps instead of MetaWorld's fixed 500 (LeRobot
   0.6.1's `--env.episode_length` does not reach `MetaworldEnv`). A solved episode ends when it is
   solved either way, so a cap changes only how long a failure may keep trying; use the same cap for
@@ -33,11 +35,15 @@ sys.path.insert(0, str(Path(__file__).parent))
 from record_metaworld_demos import resize  # noqa: E402
 
 
-def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: int | None = None) -> None:
+def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: int | None = None,
+                        crop: tuple[int, int, int, int] | None = None) -> None:
     """Change ``MetaworldEnv`` in this process (and the env workers it forks): ``render()`` returns the
     full frame of the latest observation instead of rendering again, episodes last at most
     ``max_episode_steps`` (None: MetaWorld's 500), and the ``pixels`` observation is resized to
-    ``observation_size`` squared (None: 480x480 as rendered)."""
+    ``observation_size`` squared (None: 480x480 as rendered), from the window ``crop`` = (top, left,
+    height, width) of the frame (None: all of it)."""
+    if crop is not None and observation_size is None:
+        raise ValueError("a crop needs an observation size to resize the window to")
     if not hasattr(MetaworldEnv, "_lerobot_methods"):
         MetaworldEnv._lerobot_methods = (MetaworldEnv.__init__, MetaworldEnv._format_raw_obs, MetaworldEnv.render)
     init, format_obs, render_scene = MetaworldEnv._lerobot_methods
@@ -53,7 +59,7 @@ def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: 
         observation = format_obs(self, raw_obs)
         self._observed_frame = observation["pixels"]  # LeRobot's own copy, flipped as render() flips it
         if observation_size is not None:
-            observation["pixels"] = resize(observation["pixels"], observation_size)
+            observation["pixels"] = resize(observation["pixels"], observation_size, crop)
         return observation
 
     def render(self):
@@ -65,16 +71,23 @@ def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: 
 
 def main(argv: list[str]) -> None:
     options = {"--max-episode-steps": None, "--observation-size": None}
-    rest = []
+    crop, rest = None, []
     for arg in argv:
         name, _, value = arg.partition("=")
-        if name in options:
+        if name == "--observation-crop":
+            parts = value.split(",")
+            if len(parts) != 4 or not all(p.isdigit() for p in parts):
+                raise SystemExit(f"--observation-crop must be TOP,LEFT,HEIGHT,WIDTH (4 integers), got {value!r}")
+            crop = tuple(map(int, parts))
+        elif name in options:
             if not value.isdigit() or int(value) < 1:
                 raise SystemExit(f"{name} must be a positive integer, got {value!r}")
             options[name] = int(value)
         else:
             rest.append(arg)
-    patch_metaworld_env(options["--max-episode-steps"], options["--observation-size"])
+    if crop is not None and options["--observation-size"] is None:
+        raise SystemExit("--observation-crop needs --observation-size (the size the window is resized to)")
+    patch_metaworld_env(options["--max-episode-steps"], options["--observation-size"], crop)
     from lerobot.scripts.lerobot_eval import main as lerobot_eval
 
     sys.argv = [sys.argv[0], *rest]

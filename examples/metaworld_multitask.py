@@ -5,7 +5,8 @@ ACT and Diffusion Policy trained on the same demonstrations.
 
 Stages, each cached under `--out`, so that running the same command again continues where a stopped
 run stopped; the results are rewritten after every finished training or evaluation from what exists,
-so each stage can be committed as it lands (`--until STAGE` stops after a stage):
+so each stage can be committed as it lands (`--until STAGE` stops after a stage; `--policies` runs some
+policies and still reports what the others' finished runs hold):
 
 1. `record`: scripted-expert demonstrations of every task (`record_metaworld_demos.py`);
 2. `train`: each policy on all tasks together (same steps, batch size and seed);
@@ -115,19 +116,25 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
 
 
 def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: int, size: int | None,
-             setting: list[str]) -> dict:
+             setting: list[str], run: bool = True, crop: list[int] | None = None) -> dict | None:
     """Success of ``checkpoint`` in ``task`` over ``episodes`` episodes (seeds EVAL_SEED, EVAL_SEED + 1, ...),
-    the policy fed frames resized to ``size`` (None: MetaWorld's 480x480, as plain ``lerobot-eval``).
+    the policy fed frames resized to ``size`` (None: MetaWorld's 480x480, as plain ``lerobot-eval``) from
+    the window ``crop`` of the frame (None: all of it).
 
     ``metaworld_eval.py`` (LeRobot's evaluation loop), one env at a time (``--eval.batch_size=1``): a
     vectorised batch steps every env until the slowest episode ends, while one at a time each episode
     stops when it is solved; the seeds and success rate are the same either way. Videos in ``out/videos``.
+    ``run=False`` only reads a finished evaluation (None when there is none).
     """
     info_file = out / "eval_info.json"
+    if not info_file.exists() and not run:
+        return None
     if not info_file.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
         start = time.time()
         resize = [] if size is None else [f"--observation-size={size}"]
+        if crop:
+            resize.append("--observation-crop=" + ",".join(map(str, crop)))
         cli("python", str(Path(__file__).parent / "metaworld_eval.py"), *resize, f"--max-episode-steps={max_steps}",
             f"--policy.path={checkpoint}", "--policy.device=cpu", *setting,
             "--env.type=metaworld", f"--env.task={task}", f"--eval.n_episodes={episodes}", "--eval.batch_size=1",
@@ -141,30 +148,35 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: i
 
 
 def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int], max_steps: int, size: int,
-                out: Path) -> dict:
+                out: Path, run: bool = True, crop: list[int] | None = None) -> dict | None:
     """RT-1 in ``task``'s env told ``instruction``, one episode per seed, at most ``max_steps`` steps each.
 
     LeRobot's env (with the frames and cap of ``metaworld_eval.py``), processors and policy; kept in
-    ``out`` (JSON) and reused by a re-run with the same instruction, seeds and cap.
+    ``out`` (JSON) and reused by a re-run with the same instruction, seeds and cap; ``run=False`` only
+    reads that (None when there is none).
     """
     if out.exists():
         kept = json.loads(out.read_text())
         if (kept["instruction"], kept["seeds"], kept["max_steps"]) == (instruction, seeds, max_steps):
             return kept
+    if not run:
+        return None
     import numpy as np
     import torch
     from lerobot.envs.metaworld import MetaworldEnv
     from lerobot.envs.utils import preprocess_observation
     from lerobot.policies.factory import make_pre_post_processors
     from metaworld_eval import patch_metaworld_env
+    from metaworld_goal_view import TASKS as GOAL_TASKS
+    from metaworld_goal_view import final_error
 
     from lerobot_rt1 import RT1Policy
 
-    patch_metaworld_env(max_steps, size)
+    patch_metaworld_env(max_steps, size, crop)
     policy = RT1Policy.from_pretrained(checkpoint)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
     env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
-    solved_in = []
+    solved_in, errors = [], []
     start = time.time()
     for seed in seeds:
         observation, _ = env.reset(seed=seed)
@@ -180,10 +192,14 @@ def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int],
                 break
             if terminated or truncated:
                 break
+        if task in GOAL_TASKS:  # where it ended, against the goal the camera shows as a dot
+            errors.append({"seed": seed, "success": bool(info.get("is_success")), **final_error(env, task)})
     env.close()
     result = {"task": task, "instruction": instruction, "seeds": seeds, "max_steps": max_steps,
               "success": len(solved_in) / len(seeds), "solved_in_steps": solved_in,
               "wall_s": round(time.time() - start, 1)}
+    if errors:
+        result["final_error"] = errors
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
     return result
@@ -224,7 +240,9 @@ def write_results(results: dict, results_dir: Path) -> None:
 
     ev, size = results["eval"], results["size"]
     lines = [f"Success on seeds {EVAL_SEED}-{EVAL_SEED + ev['episodes'] - 1} (no demonstration used them), "
-             f"episodes capped at {ev['max_steps']} steps for every policy, frames {size}x{size}.",
+             f"episodes capped at {ev['max_steps']} steps for every policy, frames {size}x{size}"
+             + (f" from the window (top, left, height, width) {tuple(results['crop'])} of MetaWorld's 480x480"
+                if results.get("crop") else "") + ".",
              "", "| task | instruction | " + " | ".join(["demonstrations", *(label for *_, label in cols)]) + " |",
              "|---|---|---|" + "---|" * len(cols)]
     for task in tasks:
@@ -241,6 +259,13 @@ def write_results(results: dict, results_dir: Path) -> None:
     for check in results.get("seen_vs_unseen", []):
         lines += ["", f"Seen vs unseen, RT-1 in `{check['task']}`: the demonstrations' own seeds "
                   f"{check['seen']['success']:.0%}, unseen seeds {check['unseen']['success']:.0%}."]
+        failed = [e for e in check["unseen"].get("final_error", []) if not e["success"]]
+        if failed:
+            median = {k: sorted(e[k] for e in failed)[len(failed) // 2] * 100 for k in ("distance_m", "along_ray_m",
+                                                                                       "across_ray_m")}
+            lines[-1] += (f" Its {len(failed)} unseen failures end a median {median['distance_m']:.1f} cm from the "
+                          f"goal: {median['along_ray_m']:.1f} cm along the camera ray through the goal (depth, which "
+                          f"the frame shows only as the dot's size), {median['across_ray_m']:.1f} cm across it.")
     full = results.get("act_full_frames")
     if full:
         resized = results["policies"]["act"]["eval"]["chunk"].get(full["task"])
@@ -302,12 +327,16 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=REPO / "outputs/metaworld_mt10", help="datasets, runs, evaluations")
     parser.add_argument("--results", type=Path, default=REPO / "results/metaworld_mt10", help="tables and plots")
     parser.add_argument("--tasks", nargs="+", default=["mt10"], help="task names, or mt3 / mt10")
-    parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=list(POLICIES))
+    parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=list(POLICIES),
+                        help="the policies to train and evaluate (finished runs of the others are still reported)")
     parser.add_argument("--config", type=Path, default=REPO / "configs/metaworld_mt10.json", help="RT-1's config")
     parser.add_argument("--episodes", type=int, default=20, help="demonstrations per task")
     parser.add_argument("--record-max-steps", type=int, default=250,
                         help="expert episodes not solved within this many steps are skipped (and counted)")
     parser.add_argument("--size", type=int, default=96, help="stored frame size (= RT-1 image_size)")
+    parser.add_argument("--crop", nargs=4, type=int, metavar=("TOP", "LEFT", "HEIGHT", "WIDTH"),
+                        help="window of the 480x480 frame resized to --size, in recording and evaluation "
+                             "(default: the whole frame)")
     parser.add_argument("--steps", type=int, default=6000)
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--seed", type=int, default=1000)
@@ -341,13 +370,14 @@ def main() -> None:
     if not (dataset / "meta/info.json").exists():
         if dataset.exists():  # a recording that stopped half-way
             shutil.rmtree(dataset)
-        record(dataset, tasks, args.episodes, args.size, max_steps=args.record_max_steps, seed=0)
+        record(dataset, tasks, args.episodes, args.size, max_steps=args.record_max_steps, seed=0, crop=args.crop)
     recording = json.loads((dataset / "recording_summary.json").read_text())
-    if list(recording["tasks"]) != tasks or recording["size"] != args.size:
-        raise SystemExit(f"{dataset} holds tasks {list(recording['tasks'])} at {recording['size']} px, not {tasks} "
-                         f"at {args.size} px: choose another --out")
+    if (list(recording["tasks"]), recording["size"], recording.get("crop")) != (tasks, args.size, args.crop):
+        raise SystemExit(f"{dataset} holds tasks {list(recording['tasks'])} at {recording['size']} px, crop "
+                         f"{recording.get('crop')}, not {tasks} at {args.size} px, crop {args.crop}: "
+                         "choose another --out")
     results = {"tasks": tasks, "instructions": {t: TASK_DESCRIPTIONS[t] for t in tasks}, "steps": args.steps,
-               "batch_size": args.batch_size, "seed": args.seed, "size": args.size,
+               "batch_size": args.batch_size, "seed": args.seed, "size": args.size, "crop": args.crop,
                "eval": {"episodes": args.eval_episodes, "max_steps": args.eval_max_steps, "first_seed": EVAL_SEED},
                "recording": recording, "policies": {},
                "wall_s": {"record": recording["wall_s"], "train": {}, "eval": {}}}
@@ -358,8 +388,15 @@ def main() -> None:
     def checkpoint(name: str) -> Path:
         return args.out / name / "checkpoints/last/pretrained_model"
 
-    for name in args.policies:  # train everything first: an evaluation needs no other policy
-        wall = train(name, dataset, args.out / name, args.steps, args.batch_size, args.seed, args.size, args.config)
+    # `--policies` chooses what runs; what other runs finished (same steps) is reported too, never redone
+    for name in POLICIES:  # train everything first: an evaluation needs no other policy
+        if name in args.policies:
+            wall = train(name, dataset, args.out / name, args.steps, args.batch_size, args.seed, args.size,
+                         args.config)
+        elif trained_steps(args.out / name) == args.steps:
+            wall = json.loads((args.out / name / "wall_s.json").read_text())["wall_s"]
+        else:
+            continue
         results["wall_s"]["train"][name] = round(wall, 1)
         results["policies"][name] = {"label": POLICIES[name]["label"], "train_wall_s": round(wall, 1),
                                      "loss_name": POLICIES[name]["loss"], "eval": {},
@@ -369,13 +406,16 @@ def main() -> None:
         return
 
     (args.results / "eval").mkdir(parents=True, exist_ok=True)
-    for name in args.policies:
+    for name in results["policies"]:
         for setting, overrides in POLICIES[name]["settings"].items():
             evals = results["policies"][name]["eval"].setdefault(setting, {})
             for task in tasks:
                 run = args.out / "eval" / f"{name}_{setting}_{args.steps}" / task
-                evals[task] = evaluate(checkpoint(name), task, run, args.eval_episodes, args.eval_max_steps,
-                                       args.size, overrides)
+                result = evaluate(checkpoint(name), task, run, args.eval_episodes, args.eval_max_steps,
+                                  args.size, overrides, run=name in args.policies, crop=args.crop)
+                if result is None:
+                    continue
+                evals[task] = result
                 results["wall_s"]["eval"][f"{name}/{setting}"] = round(sum(e["wall_s"] for e in evals.values()), 1)
                 shutil.copy(run / "eval_info.json", args.results / f"eval/{name}_{setting}_{task}.json")
                 first_and_last_frames(run / "videos", args.results / f"frames/{name}_{setting}_{task}.jpg", size=100)
@@ -383,54 +423,67 @@ def main() -> None:
     if args.until == "eval":
         return
 
-    if "rt1" in args.policies:
+    if "rt1" in results["policies"]:
+        run_rt1 = "rt1" in args.policies
         results["language_swap"], results["seen_vs_unseen"] = [], []
         unseen = list(range(EVAL_SEED, EVAL_SEED + args.eval_episodes))
         checks = args.out / f"checks_{args.steps}"
         for pair in args.swap:
             env_task, wrong_task = pair.split(":")
             right, wrong = (closed_loop(checkpoint("rt1"), env_task, TASK_DESCRIPTIONS[t], unseen,
-                                        args.eval_max_steps, args.size, checks / f"{env_task}_told_{t}.json")
+                                        args.eval_max_steps, args.size, checks / f"{env_task}_told_{t}.json",
+                                        run=run_rt1, crop=args.crop)
                             for t in (env_task, wrong_task))
-            results["language_swap"].append({"env_task": env_task, "wrong_task": wrong_task, "right": right,
-                                             "wrong": wrong})
-            write_results(results, args.results)
+            if right and wrong:
+                results["language_swap"].append({"env_task": env_task, "wrong_task": wrong_task, "right": right,
+                                                 "wrong": wrong})
+                write_results(results, args.results)
         for task in args.seen:
             seen_seeds = recording["tasks"][task]["seeds"][: args.eval_episodes]
             seen, new = (closed_loop(checkpoint("rt1"), task, TASK_DESCRIPTIONS[task], seeds, args.eval_max_steps,
-                                     args.size, checks / f"{task}_{kind}.json")
+                                     args.size, checks / f"{task}_{kind}.json", run=run_rt1, crop=args.crop)
                          for kind, seeds in (("seen", seen_seeds), ("unseen", unseen)))
-            results["seen_vs_unseen"].append({"task": task, "seen": seen, "unseen": new})
-            write_results(results, args.results)
-    if "act" in args.policies and args.act_check:
+            if seen and new:
+                results["seen_vs_unseen"].append({"task": task, "seen": seen, "unseen": new})
+                write_results(results, args.results)
+    if "act" in results["policies"] and args.act_check:
         # the three-task round's ACT hovered beside the button: plain lerobot-eval fed it MetaWorld's 480x480
         # frames after training on 96x96 ones (LeRobot's ACT does not resize). The same model both ways:
         run = args.out / "eval" / f"act_chunk_{args.steps}_480px" / args.act_check
-        results["act_full_frames"] = {"task": args.act_check, "setting": "chunk", **evaluate(
-            checkpoint("act"), args.act_check, run, args.eval_episodes, args.eval_max_steps, None, [])}
-        write_results(results, args.results)
+        full = evaluate(checkpoint("act"), args.act_check, run, args.eval_episodes, args.eval_max_steps, None, [],
+                        run="act" in args.policies)
+        if full:
+            results["act_full_frames"] = {"task": args.act_check, "setting": "chunk", **full}
+            write_results(results, args.results)
     if args.until == "checks" or not args.scaling_demos:
         return
 
     # RT-1 on one task alone, from the first N of one recording's demonstrations, at fixed steps
     task = args.scaling_task
     scaling_data = args.out / f"scaling_{task}"
+    run_rt1 = "rt1" in args.policies
     if not (scaling_data / "meta/info.json").exists():
+        if not run_rt1:
+            return
         if scaling_data.exists():
             shutil.rmtree(scaling_data)
-        record(scaling_data, [task], max(args.scaling_demos), args.size, max_steps=args.record_max_steps, seed=0)
+        record(scaling_data, [task], max(args.scaling_demos), args.size, max_steps=args.record_max_steps, seed=0,
+               crop=args.crop)
     results["scaling"] = {"task": task, "steps": args.scaling_steps, "runs": {},
                           "recording": json.loads((scaling_data / "recording_summary.json").read_text())}
     for n in sorted(args.scaling_demos):
         out = args.out / f"scaling_{task}_runs" / f"demos_{n}"
+        if not run_rt1 and trained_steps(out) != args.scaling_steps:
+            continue
         episodes = "[" + ",".join(map(str, range(n))) + "]"
         wall = train("rt1", scaling_data, out, args.scaling_steps, args.batch_size, args.seed, args.size, args.config,
                      extra=(f"--dataset.episodes={episodes}",))
         run = args.out / f"scaling_{task}_runs" / f"eval_demos_{n}"
         result = evaluate(out / "checkpoints/last/pretrained_model", task, run, args.eval_episodes,
-                          args.eval_max_steps, args.size, [])
-        results["scaling"]["runs"][str(n)] = {**result, "demos": n, "train_wall_s": round(wall, 1)}
-        write_results(results, args.results)
+                          args.eval_max_steps, args.size, [], run=run_rt1, crop=args.crop)
+        if result:
+            results["scaling"]["runs"][str(n)] = {**result, "demos": n, "train_wall_s": round(wall, 1)}
+            write_results(results, args.results)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,9 @@ Each episode runs LeRobot's own `MetaworldEnv` (same camera and flip as `lerobot
 `expert_policy` until success; episodes the expert does not solve within `--max-steps` are skipped
 and counted. Frames are resized from the env's 480x480 with the same bilinear resize the RT-1 policy
 applies at evaluation, so a policy with `image_size = size` sees identical pixels in training and in
-`lerobot-eval`. The `task` string is the env's language description (`TASK_DESCRIPTIONS`).
+`lerobot-eval` (`metaworld_eval.py --observation-size`). `--crop TOP LEFT HEIGHT WIDTH` keeps that
+window of the 480x480 frame before resizing (the same crop then goes to `--observation-crop`).
+The `task` string is the env's language description (`TASK_DESCRIPTIONS`).
 """
 
 from __future__ import annotations
@@ -29,15 +31,23 @@ from lerobot_rt1.scheduling import preserve_scheduling
 FPS = 80  # LeRobot's MetaworldEnv config
 
 
-def resize(frame: np.ndarray, size: int) -> np.ndarray:
-    """(480, 480, 3) uint8 -> (size, size, 3) uint8, with the policy's own resize."""
+def resize(frame: np.ndarray, size: int, crop: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """(480, 480, 3) uint8 -> (size, size, 3) uint8, with the policy's own resize; ``crop`` = (top, left,
+    height, width) keeps that window of the frame first."""
+    if crop is not None:
+        top, left, height, width = crop
+        if top < 0 or left < 0 or height < 1 or width < 1 or top + height > frame.shape[0] \
+                or left + width > frame.shape[1]:
+            raise ValueError(f"crop (top, left, height, width) = {tuple(crop)} does not fit in a frame of "
+                             f"shape {frame.shape}")
+        frame = frame[top:top + height, left:left + width]
     x = torch.from_numpy(np.ascontiguousarray(frame)).permute(2, 0, 1)[None].float() / 255
     x = F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False)
     return (x[0].permute(1, 2, 0) * 255).round().clamp(0, 255).byte().numpy()
 
 
 def record(root: Path, tasks: list[str], episodes: int, size: int, max_steps: int, seed: int,
-           verbose: bool = True) -> dict:
+           verbose: bool = True, crop: tuple[int, int, int, int] | None = None) -> dict:
     features = {
         "observation.image": {"dtype": "image", "shape": (size, size, 3), "names": ["height", "width", "channels"]},
         "observation.state": {"dtype": "float32", "shape": (4,), "names": None},
@@ -45,7 +55,7 @@ def record(root: Path, tasks: list[str], episodes: int, size: int, max_steps: in
     }
     dataset = LeRobotDataset.create(repo_id=f"local/{root.name}", fps=FPS, features=features, root=root,
                                     use_videos=False)
-    summary = {"tasks": {}, "seed": seed, "size": size, "max_steps": max_steps}
+    summary = {"tasks": {}, "seed": seed, "size": size, "crop": list(crop) if crop else None, "max_steps": max_steps}
     start = time.time()
     for task_index, task in enumerate(tasks):
         env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
@@ -62,7 +72,7 @@ def record(root: Path, tasks: list[str], episodes: int, size: int, max_steps: in
                 raw = env._env._get_obs()
                 action = np.clip(env.expert_policy.get_action(raw), -1, 1).astype(np.float32)
                 frames.append({
-                    "observation.image": resize(observation["pixels"], size),
+                    "observation.image": resize(observation["pixels"], size, crop),
                     "observation.state": observation["agent_pos"].astype(np.float32),
                     "action": action,
                     "task": env.task_description,
@@ -106,10 +116,12 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=["reach-v3", "button-press-topdown-v3", "drawer-close-v3"])
     parser.add_argument("--episodes", type=int, default=20, help="successful episodes per task")
     parser.add_argument("--size", type=int, default=96, help="frame size to store (square)")
+    parser.add_argument("--crop", nargs=4, type=int, metavar=("TOP", "LEFT", "HEIGHT", "WIDTH"),
+                        help="window of the 480x480 frame kept before resizing (default: the whole frame)")
     parser.add_argument("--max-steps", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    record(args.root, args.tasks, args.episodes, args.size, args.max_steps, args.seed)
+    record(args.root, args.tasks, args.episodes, args.size, args.max_steps, args.seed, crop=args.crop)
 
 
 if __name__ == "__main__":

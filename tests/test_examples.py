@@ -52,10 +52,11 @@ def test_metaworld_multitask_smoke(tmp_path):
     args = [f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", "--tasks", "reach-v3", "--episodes=2",
             "--size=64", "--steps=2", "--batch-size=2", "--eval-episodes=1", "--eval-max-steps=4",
             "--swap", "reach-v3:push-v3", "--seen", "reach-v3", "--act-check=reach-v3", "--scaling-demos", "1", "2",
-            "--scaling-steps=2"]
+            "--scaling-steps=2", "--crop", "80", "100", "320", "320"]
     run("metaworld_multitask.py", *args)
     results = json.loads((tmp_path / "res/results.json").read_text())
     assert results["recording"]["tasks"]["reach-v3"]["episodes"] == 2
+    assert results["crop"] == results["recording"]["crop"] == [80, 100, 320, 320]
     assert results["eval"] == {"episodes": 1, "max_steps": 4, "first_seed": 10_000}
     for name, settings in (("rt1", ["default"]), ("act", ["chunk", "ensemble"]), ("diffusion", ["n8", "n2"])):
         entry = results["policies"][name]
@@ -71,6 +72,10 @@ def test_metaworld_multitask_smoke(tmp_path):
     assert swap["right"]["instruction"] != swap["wrong"]["instruction"] and swap["right"]["max_steps"] == 4
     assert seen["seen"]["seeds"] == results["recording"]["tasks"]["reach-v3"]["seeds"][:1]
     assert seen["unseen"]["seeds"] == [10_000]
+    [ended] = seen["unseen"]["final_error"]
+    assert ended["seed"] == 10_000 and ended["along_ray_m"] <= ended["distance_m"] >= ended["across_ray_m"]
+    assert abs(ended["along_ray_m"] ** 2 + ended["across_ray_m"] ** 2 - ended["distance_m"] ** 2) < 1e-3
+    assert "along the camera ray" in table or ended["success"]
     full = results["act_full_frames"]
     assert full["task"] == "reach-v3" and full["episodes"] == 1 and "480x480 frames" in table
     assert set(results["scaling"]["runs"]) == {"1", "2"} and results["scaling"]["runs"]["2"]["demos"] == 2
@@ -81,6 +86,9 @@ def test_metaworld_multitask_smoke(tmp_path):
     assert (tmp_path / "res/results.png").stat().st_size > 10_000
     again = run("metaworld_multitask.py", *args)
     assert "lerobot-train" not in again and "metaworld_eval.py" not in again  # all cached
+    only_rt1 = run("metaworld_multitask.py", *args, "--policies", "rt1")  # reports the others' cached runs
+    assert "lerobot-train" not in only_rt1 and "metaworld_eval.py" not in only_rt1
+    assert json.loads((tmp_path / "res/results.json").read_text()) == results
 
 
 def test_metaworld_eval_frames(tmp_path):
@@ -102,6 +110,16 @@ frame = env.render()
 fresh = np.flip(env._env.render(), (0, 1))
 assert frame.shape == (480, 480, 3) and np.array_equal(frame, fresh), "video frame differs from a render"
 assert obs["pixels"].shape == (64, 64, 3) and np.array_equal(obs["pixels"], resize(fresh, 64))
+patch_metaworld_env(max_episode_steps=7, observation_size=64, crop=(80, 100, 320, 320))
+env = MetaworldEnv(task="reach-v3", obs_type="pixels_agent_pos")
+obs, _ = env.reset(seed=3)
+window = np.flip(env._env.render(), (0, 1))[80:400, 100:420]
+assert np.array_equal(obs["pixels"], resize(window, 64)), "the crop is not the recorder's"
+try:
+    resize(fresh, 64, (200, 0, 320, 320))
+    raise AssertionError("a crop past the frame's edge was accepted")
+except ValueError as e:
+    assert "(200, 0, 320, 320)" in str(e) and "(480, 480, 3)" in str(e)
 print("patch ok")
 """
     proc = scheduling.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
@@ -145,3 +163,18 @@ def test_metaworld_results_pending_and_skipped(tmp_path):
     write_results(results, tmp_path / "res")
     assert "| **mean** | | | **75%** |" in (tmp_path / "res/results.md").read_text()
     assert (tmp_path / "res/results.png").stat().st_size > 1000
+
+
+def test_metaworld_goal_view(tmp_path):
+    # the goal dot is found where the camera projects the goal, and goals along one camera ray land on
+    # the same pixel; reach's goal box leaves a single-view depth ambiguity, push's (on the table) none
+    out = tmp_path / "goal_view.json"
+    run("metaworld_goal_view.py", "--tasks", "reach-v3", "push-v3", "--seeds", "10000", "--samples=500",
+        f"--output={out}")
+    reach, push = json.loads(out.read_text())
+    for task in (reach, push):
+        [seed] = task["seeds"]
+        assert 3 <= seed["dot_pixels"] <= 40 and seed["ray_ends_shift_px"] < 1.5
+        assert 2 < seed["px_per_success_radius"] < 8
+    assert 0.05 < reach["seeds"][0]["ray_in_goal_box_m"] < 0.3 and push["seeds"][0]["ray_in_goal_box_m"] < 0.05
+    assert 0.5 < reach["single_view_ceiling"] < 0.95 and push["single_view_ceiling"] == 1.0
