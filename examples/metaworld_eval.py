@@ -69,6 +69,12 @@ def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: 
     MetaworldEnv.__init__, MetaworldEnv._format_raw_obs, MetaworldEnv.render = __init__, _format_raw_obs, render
 
 
+def restore_metaworld_env() -> None:
+    """Undo ``patch_metaworld_env`` in this process (envs made from now on are LeRobot's own again)."""
+    if hasattr(MetaworldEnv, "_lerobot_methods"):
+        MetaworldEnv.__init__, MetaworldEnv._format_raw_obs, MetaworldEnv.render = MetaworldEnv._lerobot_methods
+
+
 def main(argv: list[str]) -> None:
     options = {"--max-episode-steps": None, "--observation-size": None}
     crop, rest = None, []

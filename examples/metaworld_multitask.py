@@ -166,35 +166,37 @@ def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int],
     from lerobot.envs.metaworld import MetaworldEnv
     from lerobot.envs.utils import preprocess_observation
     from lerobot.policies.factory import make_pre_post_processors
-    from metaworld_eval import patch_metaworld_env
+    from metaworld_eval import patch_metaworld_env, restore_metaworld_env
     from metaworld_goal_view import TASKS as GOAL_TASKS
     from metaworld_goal_view import final_error
 
     from lerobot_rt1 import RT1Policy
 
-    patch_metaworld_env(max_steps, size, crop)
     policy = RT1Policy.from_pretrained(checkpoint)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
-    env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
-    solved_in, errors = [], []
-    start = time.time()
-    for seed in seeds:
-        observation, _ = env.reset(seed=seed)
-        policy.reset()
-        for step in range(1, max_steps + 1):
-            batch = preprocess_observation({k: np.asarray(v)[None] for k, v in observation.items()})
-            batch["task"] = [instruction]
-            with torch.inference_mode():
-                action = post(policy.select_action(pre(batch)))[0].numpy()
-            observation, _, terminated, truncated, info = env.step(action)
-            if info.get("is_success"):
-                solved_in.append(step)
-                break
-            if terminated or truncated:
-                break
-        if task in GOAL_TASKS:  # where it ended, against the goal the camera shows as a dot
-            errors.append({"seed": seed, "success": bool(info.get("is_success")), **final_error(env, task)})
-    env.close()
+    patch_metaworld_env(max_steps, size, crop)
+    try:
+        solved_in, errors, start = [], [], time.time()
+        env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
+        for seed in seeds:
+            observation, _ = env.reset(seed=seed)
+            policy.reset()
+            for step in range(1, max_steps + 1):
+                batch = preprocess_observation({k: np.asarray(v)[None] for k, v in observation.items()})
+                batch["task"] = [instruction]
+                with torch.inference_mode():
+                    action = post(policy.select_action(pre(batch)))[0].numpy()
+                observation, _, terminated, truncated, info = env.step(action)
+                if info.get("is_success"):
+                    solved_in.append(step)
+                    break
+                if terminated or truncated:
+                    break
+            if task in GOAL_TASKS:  # where it ended, against the goal the camera shows as a dot
+                errors.append({"seed": seed, "success": bool(info.get("is_success")), **final_error(env, task)})
+        env.close()
+    finally:  # a recording later in this process must get LeRobot's own full frames
+        restore_metaworld_env()
     result = {"task": task, "instruction": instruction, "seeds": seeds, "max_steps": max_steps,
               "success": len(solved_in) / len(seeds), "solved_in_steps": solved_in,
               "wall_s": round(time.time() - start, 1)}
