@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import statistics
 import time
 from pathlib import Path
 
@@ -263,11 +264,11 @@ def write_results(results: dict, results_dir: Path) -> None:
                   f"{check['seen']['success']:.0%}, unseen seeds {check['unseen']['success']:.0%}."]
         failed = [e for e in check["unseen"].get("final_error", []) if not e["success"]]
         if failed:
-            median = {k: sorted(e[k] for e in failed)[len(failed) // 2] * 100 for k in ("distance_m", "along_ray_m",
-                                                                                       "across_ray_m")}
-            lines[-1] += (f" Its {len(failed)} unseen failures end a median {median['distance_m']:.1f} cm from the "
-                          f"goal: {median['along_ray_m']:.1f} cm along the camera ray through the goal (depth, which "
-                          f"the frame shows only as the dot's size), {median['across_ray_m']:.1f} cm across it.")
+            cm = {k: 100 * statistics.median(e[k] for e in failed)
+                  for k in ("distance_m", "along_ray_m", "across_ray_m")}
+            lines[-1] += (f" Its {len(failed)} unseen failures end a median {cm['distance_m']:.1f} cm from the goal: "
+                          f"{cm['along_ray_m']:.1f} cm along the camera ray through the goal, {cm['across_ray_m']:.1f} "
+                          "cm across it.")
     full = results.get("act_full_frames")
     if full:
         resized = results["policies"]["act"]["eval"]["chunk"].get(full["task"])
