@@ -78,6 +78,7 @@ def final_error(env, task: str) -> dict:
 
 
 def measure(task: str, seeds: list[int], size: int, samples: int) -> dict:
+    import mujoco
     from lerobot.envs.metaworld import MetaworldEnv
     from record_metaworld_demos import resize
 
@@ -89,8 +90,6 @@ def measure(task: str, seeds: list[int], size: int, samples: int) -> dict:
     site = mw.model.site("goal")
 
     def frame(goal_position=None, visible=True) -> np.ndarray:
-        import mujoco
-
         saved_pos, saved_rgba = site.pos.copy(), site.rgba.copy()
         if goal_position is not None:
             site.pos[:] = goal_position
