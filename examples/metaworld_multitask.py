@@ -8,7 +8,9 @@ run stopped; the results are rewritten after every finished training or evaluati
 so each stage can be committed as it lands (`--until STAGE` stops after a stage; `--policies` runs some
 policies and still reports what the others' finished runs hold):
 
-1. `record`: scripted-expert demonstrations of every task (`record_metaworld_demos.py`);
+1. `record`: scripted-expert demonstrations of every task (`record_metaworld_demos.py`; `--episodes`
+   each, `--task-episodes TASK=N` for exceptions; `--extend-recording OLD` copies the finished
+   recording OLD and records only the demonstrations it lacks);
 2. `train`: each policy on all tasks together (same steps, batch size and seed);
 3. `eval`: each policy, in each of its evaluation settings, per task, with `lerobot-eval`'s loop
    (`metaworld_eval.py`: the frames the policy was trained on, episodes capped at `--eval-max-steps`
@@ -334,6 +336,10 @@ def main() -> None:
                         help="the policies to train and evaluate (finished runs of the others are still reported)")
     parser.add_argument("--config", type=Path, default=REPO / "configs/metaworld_mt10.json", help="RT-1's config")
     parser.add_argument("--episodes", type=int, default=20, help="demonstrations per task")
+    parser.add_argument("--task-episodes", nargs="*", metavar="TASK=N", help="per-task exceptions to --episodes")
+    parser.add_argument("--extend-recording", type=Path,
+                        help="start the recording from a copy of this finished one (same tasks, size, crop) and "
+                             "record only the demonstrations it lacks")
     parser.add_argument("--record-max-steps", type=int, default=250,
                         help="expert episodes not solved within this many steps are skipped (and counted)")
     parser.add_argument("--size", type=int, default=96, help="stored frame size (= RT-1 image_size)")
@@ -359,7 +365,7 @@ def main() -> None:
     args = parser.parse_args()
 
     from lerobot.envs.metaworld import TASK_DESCRIPTIONS
-    from record_metaworld_demos import record
+    from record_metaworld_demos import episode_counts, record
 
     tasks = [t for name in args.tasks for t in TASK_SETS.get(name, [name])]
     unknown = sorted(set(tasks) - set(TASK_DESCRIPTIONS))
@@ -368,16 +374,22 @@ def main() -> None:
                          f"or a set: {list(TASK_SETS)}")
     if args.act_check and args.act_check not in tasks:
         raise SystemExit(f"--act-check {args.act_check} is not one of the tasks {tasks}")
+    try:
+        counts = episode_counts(tasks, args.episodes, args.task_episodes)
+    except ValueError as error:
+        raise SystemExit(f"--task-episodes: {error}") from None
     args.out.mkdir(parents=True, exist_ok=True)
     dataset = args.out / "dataset"
-    if not (dataset / "meta/info.json").exists():
+    if not (dataset / "recording_summary.json").exists():
         if dataset.exists():  # a recording that stopped half-way
             shutil.rmtree(dataset)
-        record(dataset, tasks, args.episodes, args.size, max_steps=args.record_max_steps, seed=0, crop=args.crop)
+        record(dataset, tasks, counts, args.size, max_steps=args.record_max_steps, seed=0, crop=args.crop,
+               extend=args.extend_recording)
     recording = json.loads((dataset / "recording_summary.json").read_text())
-    if (list(recording["tasks"]), recording["size"], recording.get("crop")) != (tasks, args.size, args.crop):
-        raise SystemExit(f"{dataset} holds tasks {list(recording['tasks'])} at {recording['size']} px, crop "
-                         f"{recording.get('crop')}, not {tasks} at {args.size} px, crop {args.crop}: "
+    held = {t: v["episodes"] for t, v in recording["tasks"].items()}
+    if (list(held.items()), recording["size"], recording.get("crop")) != (list(counts.items()), args.size, args.crop):
+        raise SystemExit(f"{dataset} holds {held} demonstrations at {recording['size']} px, crop "
+                         f"{recording.get('crop')}, not {counts} at {args.size} px, crop {args.crop}: "
                          "choose another --out")
     results = {"tasks": tasks, "instructions": {t: TASK_DESCRIPTIONS[t] for t in tasks}, "steps": args.steps,
                "batch_size": args.batch_size, "seed": args.seed, "size": args.size, "crop": args.crop,
@@ -465,7 +477,7 @@ def main() -> None:
     task = args.scaling_task
     scaling_data = args.out / f"scaling_{task}"
     run_rt1 = "rt1" in args.policies
-    if not (scaling_data / "meta/info.json").exists():
+    if not (scaling_data / "recording_summary.json").exists():
         if not run_rt1:
             return
         if scaling_data.exists():

@@ -9,6 +9,8 @@ and counted. Frames are resized from the env's 480x480 with the same bilinear re
 applies at evaluation, so a policy with `image_size = size` sees identical pixels in training and in
 `lerobot-eval` (`metaworld_eval.py --observation-size`). `--crop TOP LEFT HEIGHT WIDTH` keeps that
 window of the 480x480 frame before resizing (the same crop then goes to `--observation-crop`).
+`--task-episodes reach-v3=100` records more (or fewer) of one task; `--extend OLD` starts from a copy of
+the finished recording OLD and records only what it lacks, each task's seeds continuing where OLD's stopped.
 The `task` string is the env's language description (`TASK_DESCRIPTIONS`).
 """
 
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -46,23 +49,76 @@ def resize(frame: np.ndarray, size: int, crop: tuple[int, int, int, int] | None 
     return (x[0].permute(1, 2, 0) * 255).round().clamp(0, 255).byte().numpy()
 
 
-def record(root: Path, tasks: list[str], episodes: int, size: int, max_steps: int, seed: int,
-           verbose: bool = True, crop: tuple[int, int, int, int] | None = None) -> dict:
-    features = {
-        "observation.image": {"dtype": "image", "shape": (size, size, 3), "names": ["height", "width", "channels"]},
-        "observation.state": {"dtype": "float32", "shape": (4,), "names": None},
-        "action": {"dtype": "float32", "shape": (4,), "names": None},
-    }
-    dataset = LeRobotDataset.create(repo_id=f"local/{root.name}", fps=FPS, features=features, root=root,
-                                    use_videos=False)
-    summary = {"tasks": {}, "seed": seed, "size": size, "crop": list(crop) if crop else None, "max_steps": max_steps}
+def episode_counts(tasks: list[str], default: int, overrides: list[str] | None = None) -> dict[str, int]:
+    """{task: episodes}: ``default`` for each task, except ``overrides`` given as ``TASK=N`` strings."""
+    counts = dict.fromkeys(tasks, default)
+    for item in overrides or []:
+        task, sep, n = item.partition("=")
+        if not sep or not n.isdigit() or int(n) < 1:
+            raise ValueError(f"episode count {item!r} is not TASK=N with N >= 1")
+        if task not in counts:
+            raise ValueError(f"episode count {item!r} names a task that is not recorded; tasks: {tasks}")
+        counts[task] = int(n)
+    return counts
+
+
+def _extend(root: Path, source: Path, tasks: list[str], size: int, max_steps: int, seed: int,
+            crop: tuple[int, int, int, int] | None) -> tuple[LeRobotDataset, dict]:
+    """Copy the finished recording ``source`` to ``root`` and open it for more episodes (its summary too)."""
+    summary_file = source / "recording_summary.json"
+    if not summary_file.is_file():
+        raise FileNotFoundError(f"{summary_file} not found: --extend needs a finished recording")
+    summary = json.loads(summary_file.read_text())
+    theirs = (list(summary["tasks"]), summary["size"], summary.get("crop"), summary["max_steps"], summary["seed"])
+    ours = (tasks, size, list(crop) if crop else None, max_steps, seed)
+    if theirs != ours:
+        raise ValueError(f"{source} was recorded with (tasks, size, crop, max_steps, seed) = {theirs}, "
+                         f"not {ours}: it cannot be extended with these settings")
+    shutil.copytree(source, root)
+    (root / "recording_summary.json").unlink()  # written again once the recording is finished
+    summary["extends"] = {"source": str(source), "episodes": {t: v["episodes"] for t, v in summary["tasks"].items()},
+                          "wall_s": summary["wall_s"]}
+    return LeRobotDataset.resume(repo_id=f"local/{root.name}", root=root), summary
+
+
+def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: int, max_steps: int, seed: int,
+           verbose: bool = True, crop: tuple[int, int, int, int] | None = None, extend: Path | None = None) -> dict:
+    """Record ``episodes`` successful expert episodes of each task (an int, or {task: n}) into ``root``.
+
+    Attempt ``a`` of the ``i``-th task uses seed ``seed + 1000 * i + a``. ``extend``: start from a copy of
+    that finished recording (same tasks, size, crop, cap and seed) and only record the episodes it lacks,
+    continuing each task's attempts where it stopped, so its demonstrations are kept and none repeats.
+    """
+    counts = episodes if isinstance(episodes, dict) else dict.fromkeys(tasks, episodes)
+    if sorted(counts) != sorted(tasks):
+        raise ValueError(f"episode counts are for {sorted(counts)}, the tasks are {sorted(tasks)}")
     start = time.time()
+    if extend is None:
+        features = {
+            "observation.image": {"dtype": "image", "shape": (size, size, 3),
+                                  "names": ["height", "width", "channels"]},
+            "observation.state": {"dtype": "float32", "shape": (4,), "names": None},
+            "action": {"dtype": "float32", "shape": (4,), "names": None},
+        }
+        dataset = LeRobotDataset.create(repo_id=f"local/{root.name}", fps=FPS, features=features, root=root,
+                                        use_videos=False)
+        summary = {"tasks": {}, "seed": seed, "size": size, "crop": list(crop) if crop else None,
+                   "max_steps": max_steps}
+    else:
+        dataset, summary = _extend(root, Path(extend), tasks, size, max_steps, seed, crop)
     for task_index, task in enumerate(tasks):
+        before = summary["tasks"].get(task, {"episodes": 0, "expert_failures_skipped": 0, "mean_length": 0.0,
+                                            "seeds": [], "skipped_seeds": []})
+        if counts[task] < before["episodes"]:
+            raise ValueError(f"{extend} already holds {before['episodes']} episodes of {task}, more than the "
+                             f"{counts[task]} asked for")
+        kept, skipped = before["episodes"], before["expert_failures_skipped"]
+        seeds, skipped_seeds = list(before["seeds"]), list(before["skipped_seeds"])
+        lengths = [before["mean_length"]] * kept  # only their mean is kept
+        attempt = max(seeds + skipped_seeds, default=seed + 1000 * task_index - 1) - seed - 1000 * task_index + 1
         env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
-        kept, skipped, lengths, seeds, skipped_seeds = 0, 0, [], [], []
-        bar = tqdm(total=episodes, desc=f"Recording {task}", unit="episode")
-        attempt = 0
-        while kept < episodes:
+        bar = tqdm(total=counts[task], initial=kept, desc=f"Recording {task}", unit="episode")
+        while kept < counts[task]:
             episode_seed = seed + 1000 * task_index + attempt
             attempt += 1
             observation, _ = env.reset(seed=episode_seed)
@@ -103,7 +159,7 @@ def record(root: Path, tasks: list[str], episodes: int, size: int, max_steps: in
     with preserve_scheduling():
         dataset.finalize()
     summary["frames"] = dataset.meta.total_frames
-    summary["wall_s"] = round(time.time() - start, 1)
+    summary["wall_s"] = round(time.time() - start + summary.get("extends", {}).get("wall_s", 0), 1)
     (root / "recording_summary.json").write_text(json.dumps(summary, indent=2))
     if verbose:
         print(json.dumps(summary, indent=2))
@@ -115,13 +171,16 @@ def main() -> None:
     parser.add_argument("--root", type=Path, required=True, help="dataset folder (must not exist)")
     parser.add_argument("--tasks", nargs="+", default=["reach-v3", "button-press-topdown-v3", "drawer-close-v3"])
     parser.add_argument("--episodes", type=int, default=20, help="successful episodes per task")
+    parser.add_argument("--task-episodes", nargs="*", metavar="TASK=N", help="per-task exceptions to --episodes")
+    parser.add_argument("--extend", type=Path, help="a finished recording to copy and top up (same settings)")
     parser.add_argument("--size", type=int, default=96, help="frame size to store (square)")
     parser.add_argument("--crop", nargs=4, type=int, metavar=("TOP", "LEFT", "HEIGHT", "WIDTH"),
                         help="window of the 480x480 frame kept before resizing (default: the whole frame)")
     parser.add_argument("--max-steps", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    record(args.root, args.tasks, args.episodes, args.size, args.max_steps, args.seed, crop=args.crop)
+    counts = episode_counts(args.tasks, args.episodes, args.task_episodes)
+    record(args.root, args.tasks, counts, args.size, args.max_steps, args.seed, crop=args.crop, extend=args.extend)
 
 
 if __name__ == "__main__":

@@ -89,6 +89,15 @@ def test_metaworld_multitask_smoke(tmp_path):
     only_rt1 = run("metaworld_multitask.py", *args, "--policies", "rt1")  # reports the others' cached runs
     assert "lerobot-train" not in only_rt1 and "metaworld_eval.py" not in only_rt1
     assert json.loads((tmp_path / "res/results.json").read_text()) == results
+    with pytest.raises(AssertionError, match="choose another --out"):  # never a recording of other counts
+        run("metaworld_multitask.py", *args, "--task-episodes", "reach-v3=3")
+    # a larger recording for a new run starts from this one and records only the third demonstration
+    more = [a for a in args if not a.startswith(("--out=", "--results="))]
+    run("metaworld_multitask.py", *more, f"--out={tmp_path / 'mw3'}", f"--results={tmp_path / 'res3'}",
+        "--task-episodes", "reach-v3=3", f"--extend-recording={tmp_path / 'mw/dataset'}", "--until=record")
+    recording = json.loads((tmp_path / "res3/results.json").read_text())["recording"]
+    assert recording["tasks"]["reach-v3"]["episodes"] == 3 and recording["extends"]["episodes"] == {"reach-v3": 2}
+    assert recording["tasks"]["reach-v3"]["seeds"][:2] == results["recording"]["tasks"]["reach-v3"]["seeds"]
 
 
 def test_metaworld_eval_frames(tmp_path):
@@ -125,6 +134,37 @@ print("patch ok")
     proc = scheduling.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
                           env={**__import__("os").environ, "MUJOCO_GL": "egl"})
     assert proc.returncode == 0 and "patch ok" in proc.stdout, proc.stdout + proc.stderr
+
+
+def test_record_metaworld_extend(tmp_path):
+    # a recording topped up from a copy of an older one keeps its demonstrations and continues its seeds
+    common = ["--tasks", "reach-v3", "drawer-close-v3", "--size=32", "--max-steps=150"]
+    run("record_metaworld_demos.py", f"--root={tmp_path / 'old'}", "--episodes=1", *common)
+    run("record_metaworld_demos.py", f"--root={tmp_path / 'new'}", "--episodes=1", "--task-episodes", "reach-v3=2",
+        f"--extend={tmp_path / 'old'}", *common)
+    old, new = (json.loads((tmp_path / f"{n}/recording_summary.json").read_text()) for n in ("old", "new"))
+    assert new["tasks"]["reach-v3"]["seeds"] == old["tasks"]["reach-v3"]["seeds"] + [1]
+    assert new["tasks"]["drawer-close-v3"] == old["tasks"]["drawer-close-v3"]
+    assert new["extends"]["episodes"] == {"reach-v3": 1, "drawer-close-v3": 1} and new["wall_s"] > old["wall_s"]
+    script = f"""
+import numpy as np
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+old, new = (LeRobotDataset(f"local/{{n}}", root={str(tmp_path)!r} + "/" + n) for n in ("old", "new"))
+assert new.meta.total_episodes == 3 and old.meta.total_episodes == 2, (new.meta.total_episodes, old.meta.total_episodes)
+assert new.meta.total_frames == {new["frames"]} and old.num_frames == {old["frames"]}
+for i in range(old.num_frames):
+    a, b = old[i], new[i]
+    assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in ("observation.image", "action")), i
+assert new[new.num_frames - 1]["task"] == "Reach a goal position"
+print("extend ok")
+"""
+    proc = scheduling.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and "extend ok" in proc.stdout, proc.stdout + proc.stderr
+    with pytest.raises(AssertionError, match="cannot be extended"):  # other settings than the source's
+        run("record_metaworld_demos.py", f"--root={tmp_path / 'bad'}", "--episodes=1", "--size=48",
+            f"--extend={tmp_path / 'old'}", "--tasks", "reach-v3", "drawer-close-v3", "--max-steps=150")
+    with pytest.raises(AssertionError, match="names a task that is not recorded"):
+        run("record_metaworld_demos.py", f"--root={tmp_path / 'bad2'}", "--task-episodes", "push-v3=3", *common)
 
 
 def test_rt1_data_contract_and_load_pretrained(tmp_path):
