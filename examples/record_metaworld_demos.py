@@ -115,7 +115,7 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
         kept, skipped = before["episodes"], before["expert_failures_skipped"]
         seeds, skipped_seeds = list(before["seeds"]), list(before["skipped_seeds"])
         lengths = [before["mean_length"]] * kept  # only their mean is kept
-        attempt = max(seeds + skipped_seeds, default=seed + 1000 * task_index - 1) - seed - 1000 * task_index + 1
+        attempt = len(seeds) + len(skipped_seeds)  # every earlier attempt was kept or skipped
         env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
         bar = tqdm(total=counts[task], initial=kept, desc=f"Recording {task}", unit="episode")
         while kept < counts[task]:
