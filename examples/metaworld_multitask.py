@@ -256,7 +256,7 @@ def write_results(results: dict, results_dir: Path) -> None:
         lines.append(f"| {task} | {results['instructions'][task]} | "
                      + " | ".join([demos, *(cell(n, s, task) for n, s, _ in cols)]) + " |")
     means = [results["policies"][n]["mean_success"][s] for n, s, _ in cols]
-    lines.append("| **mean** | | | " + " | ".join("-" if m is None else f"**{m:.0%}**" for m in means) + " |")
+    lines.append("| **mean** | | |" + "".join(f" {'-' if m is None else f'**{m:.0%}**'} |" for m in means))
     for check in results.get("language_swap", []):
         lines += ["", f"Language swap, RT-1 in `{check['env_task']}`: its own instruction "
                   f"{check['right']['success']:.0%}, the instruction of `{check['wrong_task']}` "
