@@ -203,6 +203,11 @@ def test_metaworld_results_pending_and_skipped(tmp_path):
     write_results(results, tmp_path / "res")
     assert "| **mean** | | | **75%** |" in (tmp_path / "res/results.md").read_text()
     assert (tmp_path / "res/results.png").stat().st_size > 1000
+    # only the recording has run: the table has no policy column, and its rows no stray cell
+    write_results({**results, "policies": {}, "wall_s": {"record": 120.0, "train": {}, "eval": {}}}, tmp_path / "bare")
+    rows = [line for line in (tmp_path / "bare/results.md").read_text().splitlines() if line.startswith("|")]
+    assert rows[0] == "| task | instruction | demonstrations |" and rows[-1] == "| **mean** | | |"
+    assert {row.count("|") for row in rows} == {4}
 
 
 def test_metaworld_goal_view(tmp_path):
