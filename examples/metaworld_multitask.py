@@ -17,7 +17,8 @@ policies and still reports what the others' finished runs hold):
    for every policy) on seeds that no demonstration used;
 4. `checks`: RT-1 given another task's instruction (language swap) and RT-1 on its demonstrations' own
    seeds against unseen ones, two tasks each;
-5. `scaling`: RT-1 on one task from 10 / 25 / 50 / 100 demonstrations at a fixed number of steps.
+5. `scaling`: RT-1 on one task from 10 / 25 / 50 / 100 demonstrations at a fixed number of steps
+   (`--scaling-only` runs this stage alone, with no MT10 recording, and adds it to the existing results).
 
 The three-task round in `results/metaworld/` used `--tasks mt3 --config configs/metaworld_cpu.json
 --policies rt1 act` of an earlier version of this script (see that folder's README).
@@ -362,6 +363,9 @@ def main() -> None:
     parser.add_argument("--scaling-steps", type=int, default=2000)
     parser.add_argument("--until", choices=["record", "train", "eval", "checks", "scaling"], default="scaling",
                         help="stop after this stage")
+    parser.add_argument("--scaling-only", action="store_true",
+                        help="run only the data-scaling stage (it records its own demonstrations) and add it to "
+                             "the study's existing --results/results.json")
     args = parser.parse_args()
 
     from lerobot.envs.metaworld import TASK_DESCRIPTIONS
@@ -374,6 +378,14 @@ def main() -> None:
                          f"or a set: {list(TASK_SETS)}")
     if args.act_check and args.act_check not in tasks:
         raise SystemExit(f"--act-check {args.act_check} is not one of the tasks {tasks}")
+    if args.scaling_only:
+        previous = args.results / "results.json"
+        if not previous.exists():
+            raise SystemExit(f"--scaling-only adds to {previous}, which does not exist: run the study first "
+                             "or point --results at its results")
+        args.out.mkdir(parents=True, exist_ok=True)
+        scaling(args, json.loads(previous.read_text()))
+        return
     try:
         counts = episode_counts(tasks, args.episodes, args.task_episodes)
     except ValueError as error:
@@ -472,8 +484,13 @@ def main() -> None:
             write_results(results, args.results)
     if args.until == "checks" or not args.scaling_demos:
         return
+    scaling(args, results)
 
-    # RT-1 on one task alone, from the first N of one recording's demonstrations, at fixed steps
+
+def scaling(args: argparse.Namespace, results: dict) -> None:
+    """RT-1 on one task alone, from the first N of one recording's demonstrations, at fixed steps."""
+    from record_metaworld_demos import record
+
     task = args.scaling_task
     scaling_data = args.out / f"scaling_{task}"
     run_rt1 = "rt1" in args.policies

@@ -14,6 +14,8 @@ import math
 import platform
 import resource
 import statistics
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 
@@ -21,6 +23,7 @@ import torch
 import torchvision
 from lerobot.configs.types import FeatureType, PolicyFeature
 
+from lerobot_rt1 import cpu_memory
 from lerobot_rt1.configuration_rt1 import RT1Config
 from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION, RT1Policy
 
@@ -29,6 +32,7 @@ CAM = "observation.images.cam"
 METAWORLD_CPU = dict(vision_backbone="efficientnet_b0", image_size=(96, 96), n_obs_steps=3, num_image_tokens=8,
                      dim_model=128, num_layers=4, num_heads=4, head_dim=32, dropout=0.1, optimizer_lr=3e-4)
 MW_HW = (96, 96)
+SECTIONS = ("inference", "train_full_size", "train_metaworld_cpu")
 
 
 def _config(device: str, action_dim: int, image_hw: tuple[int, int], **overrides) -> RT1Config:
@@ -303,8 +307,43 @@ def _agreement(policy: RT1Policy, steps: int, device: str, hw) -> dict:
     return {"steps": steps, "fp32": times["fp32"], "bf16": times["bf16"], "token_agreement": round(agree, 4)}
 
 
+def _allocator_child(keep: bool, steps: int, batch_size: int) -> None:
+    """In a fresh process: time ``steps`` CPU-sized training steps with or without ``cpu_keep_freed_memory``
+    and print their times and page faults as JSON (the setting is process-wide, hence a child each)."""
+    config = _copy(_config("cpu", 4, MW_HW, **METAWORLD_CPU), cpu_keep_freed_memory=keep)
+    step, _ = _train_setup(config, batch_size, "cpu", MW_HW)
+    step()
+    step()
+    times, faults = [], []
+    for _ in range(steps):
+        before, start = resource.getrusage(resource.RUSAGE_SELF).ru_minflt, time.perf_counter()
+        step()
+        times.append((time.perf_counter() - start) * 1e3)
+        faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+    print(json.dumps({"step_ms": times, "faults": faults, "in_effect": bool(cpu_memory._applied)}))
+
+
+def _allocator_compare(rounds: int, steps: int, batch_size: int = 16) -> dict:
+    """The CPU-sized fp32 step with glibc's default malloc settings and with ``cpu_keep_freed_memory``,
+    each in its own child process, the two alternated ``rounds`` times (same machine load for both)."""
+    runs = {"glibc_default": [], "keep_freed_memory": []}
+    for _ in range(rounds):
+        for name, keep in (("glibc_default", False), ("keep_freed_memory", True)):
+            code = f"from lerobot_rt1.benchmark import _allocator_child; _allocator_child({keep}, {steps}, {batch_size})"
+            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+            runs[name].append(json.loads(out.strip().splitlines()[-1]))
+    rows = {}
+    for name, results in runs.items():
+        times = [t for r in results for t in r["step_ms"]]
+        faults = [f for r in results for f in r["faults"]]
+        rows[name] = {"step_ms": round(statistics.median(times), 1), "page_faults_per_step": int(statistics.median(faults)),
+                      "steps": len(times), "in_effect": all(r["in_effect"] for r in results)}
+    speedup = rows["glibc_default"]["step_ms"] / rows["keep_freed_memory"]["step_ms"]
+    return {"batch_size": batch_size, "precision": "fp32", **rows, "speedup": round(speedup, 2)}
+
+
 def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: int, agreement_steps: int = 0,
-        compile_rows: bool = False) -> dict:
+        compile_rows: bool = False, sections: tuple[str, ...] = SECTIONS) -> dict:
     torch.manual_seed(0)
     hw = (300, 300)
     config = _config(device, 11, hw)
@@ -327,77 +366,82 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
         },
     }
 
-    # The floor: one bare torchvision B3 `features` pass on one frame of the same size, timed
-    # alternately with select_action steps.
-    bare = torchvision.models.efficientnet_b3().features.to(device).eval()
-    frame = torch.rand(1, 3, *hw, device=device)
-    with torch.inference_mode():
-        times, floor_times = _episode_latency(policy, 1, steps, 3, device, hw, floor=lambda: bare(frame))
-    floor, latency = _summary(floor_times), _summary(times)
-    result["floor_bare_b3_one_frame"] = floor
-    result["select_action"] = latency
+    if "inference" in sections:
+        # The floor: one bare torchvision B3 `features` pass on one frame of the same size, timed
+        # alternately with select_action steps.
+        bare = torchvision.models.efficientnet_b3().features.to(device).eval()
+        frame = torch.rand(1, 3, *hw, device=device)
+        with torch.inference_mode():
+            times, floor_times = _episode_latency(policy, 1, steps, 3, device, hw, floor=lambda: bare(frame))
+        floor, latency = _summary(floor_times), _summary(times)
+        result["floor_bare_b3_one_frame"] = floor
+        result["select_action"] = latency
 
-    # Where select_action's time goes: encoding the new frame vs. the transformer pass.
-    instruction = torch.randn(1, 512, device=device)
-    with torch.inference_mode():
-        tokens = model.encode_frames([frame[:, None]], instruction).expand(-1, config.n_obs_steps, -1, -1)
-        result["breakdown"] = {
-            "encode_new_frame": _summary(_times_ms(lambda: model.encode_frames([frame[:, None]], instruction),
-                                                   repeats, 3, device)),
-            "transformer_pass": _summary(_times_ms(lambda: model.decode(tokens, last_frame_only=True),
-                                                   repeats, 3, device)),
+        # Where select_action's time goes: encoding the new frame vs. the transformer pass.
+        instruction = torch.randn(1, 512, device=device)
+        with torch.inference_mode():
+            tokens = model.encode_frames([frame[:, None]], instruction).expand(-1, config.n_obs_steps, -1, -1)
+            result["breakdown"] = {
+                "encode_new_frame": _summary(_times_ms(lambda: model.encode_frames([frame[:, None]], instruction),
+                                                       repeats, 3, device)),
+                "transformer_pass": _summary(_times_ms(lambda: model.decode(tokens, last_frame_only=True),
+                                                       repeats, 3, device)),
+            }
+
+        # Naive baselines: re-encode all 6 frames every step, then one transformer pass; and the
+        # straightforward RT-1 that also decodes the 11 action tokens one transformer pass at a time.
+        window = {CAM: torch.rand(1, config.n_obs_steps, 3, *hw, device=device), OBS_INSTRUCTION: instruction}
+
+        def straightforward():
+            frames = model.encode_frames([window[CAM]], instruction)
+            for _ in range(config.action_dim):
+                model.decode(frames, last_frame_only=True)
+
+        with torch.inference_mode():
+            naive = _summary(_times_ms(lambda: policy.predict_action_chunk(window), max(3, repeats // 2), 2, device))
+            straight = _summary(_times_ms(straightforward, 3, 1, device))
+        result["naive_recompute_6_frames"] = naive
+        result["naive_recompute_6_frames_autoregressive_decoding"] = straight
+
+        ar_config = _config(device, 11, hw, autoregressive=True)
+        ar_policy = RT1Policy(ar_config).to(device).eval()
+        autoregressive = _summary(_episode_latency(ar_policy, 1, max(5, steps // 2), 3, device, hw)[0])
+        result["autoregressive_ablation_select_action"] = autoregressive
+        del ar_policy
+
+        batched = _summary(_episode_latency(policy, 4, max(5, steps // 2), 2, device, hw)[0])
+        result["select_action_batch4"] = {**batched, "per_env_ms": round(batched["p50_ms"] / 4, 2)}
+
+        result["ratios"] = {
+            "select_action_over_floor": round(latency["p50_ms"] / floor["p50_ms"], 3),
+            "naive_over_select_action": round(naive["p50_ms"] / latency["p50_ms"], 2),
+            "naive_autoregressive_over_select_action": round(straight["p50_ms"] / latency["p50_ms"], 2),
+            "autoregressive_over_select_action": round(autoregressive["p50_ms"] / latency["p50_ms"], 2),
+            "batch4_per_env_over_batch1": round(batched["p50_ms"] / 4 / latency["p50_ms"], 3),
+            "closed_loop_hz": round(1e3 / latency["p50_ms"], 2),
         }
 
-    # Naive baselines: re-encode all 6 frames every step, then one transformer pass; and the
-    # straightforward RT-1 that also decodes the 11 action tokens one transformer pass at a time.
-    window = {CAM: torch.rand(1, config.n_obs_steps, 3, *hw, device=device), OBS_INSTRUCTION: instruction}
-
-    def straightforward():
-        frames = model.encode_frames([window[CAM]], instruction)
-        for _ in range(config.action_dim):
-            model.decode(frames, last_frame_only=True)
-
-    with torch.inference_mode():
-        naive = _summary(_times_ms(lambda: policy.predict_action_chunk(window), max(3, repeats // 2), 2, device))
-        straight = _summary(_times_ms(straightforward, 3, 1, device))
-    result["naive_recompute_6_frames"] = naive
-    result["naive_recompute_6_frames_autoregressive_decoding"] = straight
-
-    ar_config = _config(device, 11, hw, autoregressive=True)
-    ar_policy = RT1Policy(ar_config).to(device).eval()
-    autoregressive = _summary(_episode_latency(ar_policy, 1, max(5, steps // 2), 3, device, hw)[0])
-    result["autoregressive_ablation_select_action"] = autoregressive
-    del ar_policy
-
-    batched = _summary(_episode_latency(policy, 4, max(5, steps // 2), 2, device, hw)[0])
-    result["select_action_batch4"] = {**batched, "per_env_ms": round(batched["p50_ms"] / 4, 2)}
-
-    result["ratios"] = {
-        "select_action_over_floor": round(latency["p50_ms"] / floor["p50_ms"], 3),
-        "naive_over_select_action": round(naive["p50_ms"] / latency["p50_ms"], 2),
-        "naive_autoregressive_over_select_action": round(straight["p50_ms"] / latency["p50_ms"], 2),
-        "autoregressive_over_select_action": round(autoregressive["p50_ms"] / latency["p50_ms"], 2),
-        "batch4_per_env_over_batch1": round(batched["p50_ms"] / 4 / latency["p50_ms"], 3),
-        "closed_loop_hz": round(1e3 / latency["p50_ms"], 2),
-    }
-
-    if agreement_steps:
-        result["select_action_bf16"] = _agreement(policy, agreement_steps, device, hw)
+        if agreement_steps:
+            result["select_action_bf16"] = _agreement(policy, agreement_steps, device, hw)
 
     full = _config(device, 11, hw)
-    result["train_full_size"] = _train_compare(
-        {"fp32": full, "bf16_amp": _copy(full, use_amp=True)}, train_batch, train_repeats, device, hw)
-    mw = _config(device, 4, MW_HW, **METAWORLD_CPU)
-    mw_variants = {"fp32": mw, "bf16_amp": _copy(mw, use_amp=True)}
-    if compile_rows:
-        mw_variants["fp32_compiled"] = _copy(mw, use_compile=True)
-        mw_variants["bf16_amp_compiled"] = _copy(mw, use_compile=True, use_amp=True)
-    result["train_metaworld_cpu"] = _train_compare(mw_variants, 16, train_repeats * 3, device, MW_HW)
-    result["train_metaworld_cpu"]["loss_curve"] = _loss_curve_match(mw, 16, 20, device, MW_HW)
-    result["train_metaworld_cpu"]["profile_fp32"] = _profile_step(mw, 16, device, MW_HW)
-    result["train_metaworld_cpu"]["profile_bf16_amp"] = _profile_step(_copy(mw, use_amp=True), 16, device, MW_HW)
-    result["train_metaworld_cpu"]["phases_fp32_ms"] = _phases(mw, 16, train_repeats * 2, device, MW_HW)
-    if device.startswith("cuda"):
+    if "train_full_size" in sections:
+        result["train_full_size"] = _train_compare(
+            {"fp32": full, "bf16_amp": _copy(full, use_amp=True)}, train_batch, train_repeats, device, hw)
+    if "train_metaworld_cpu" in sections:
+        mw = _config(device, 4, MW_HW, **METAWORLD_CPU)
+        mw_variants = {"fp32": mw, "bf16_amp": _copy(mw, use_amp=True)}
+        if compile_rows:
+            mw_variants["fp32_compiled"] = _copy(mw, use_compile=True)
+            mw_variants["bf16_amp_compiled"] = _copy(mw, use_compile=True, use_amp=True)
+        rows = result["train_metaworld_cpu"] = _train_compare(mw_variants, 16, train_repeats * 3, device, MW_HW)
+        if device == "cpu":
+            rows["allocator"] = _allocator_compare(2, train_repeats * 2)
+        rows["loss_curve"] = _loss_curve_match(mw, 16, 20, device, MW_HW)
+        rows["profile_fp32"] = _profile_step(mw, 16, device, MW_HW)
+        rows["profile_bf16_amp"] = _profile_step(_copy(mw, use_amp=True), 16, device, MW_HW)
+        rows["phases_fp32_ms"] = _phases(mw, 16, train_repeats * 2, device, MW_HW)
+    if device.startswith("cuda") and "train_full_size" in sections:
         result["train_full_size_batch32"] = _train_compare(
             {"fp32": full, "bf16_amp": _copy(full, use_amp=True), "bf16_amp_compiled": _copy(full, use_amp=True,
                                                                                           use_compile=True)},
@@ -435,39 +479,53 @@ def _shares(profile: dict) -> str:
 
 def markdown_table(result: dict) -> str:
     """The README's performance table, from one benchmark result."""
-    r, m = result["ratios"], result["machine"]
-    rows = [
-        ("`select_action` p50 / p90 (closed loop, batch 1)",
-         f"{result['select_action']['p50_ms']} / {result['select_action']['p90_ms']} ms ({r['closed_loop_hz']} Hz)"),
-        ("floor: bare torchvision B3, one frame (same run)", f"{result['floor_bare_b3_one_frame']['p50_ms']} ms"),
-        ("`select_action` / floor", f"{r['select_action_over_floor']}x"),
-        ("  of which: encode the new frame / transformer pass",
-         f"{result['breakdown']['encode_new_frame']['p50_ms']} / "
-         f"{result['breakdown']['transformer_pass']['p50_ms']} ms"),
-        ("naive: re-encode 6 frames, one pass", f"{result['naive_recompute_6_frames']['p50_ms']} ms "
-         f"({r['naive_over_select_action']}x slower)"),
-        ("naive: re-encode 6 frames, 11 autoregressive passes",
-         f"{result['naive_recompute_6_frames_autoregressive_decoding']['p50_ms']} ms "
-         f"({r['naive_autoregressive_over_select_action']}x slower)"),
-        ("autoregressive ablation (token cache, 11 passes)",
-         f"{result['autoregressive_ablation_select_action']['p50_ms']} ms "
-         f"({r['autoregressive_over_select_action']}x slower)"),
-        ("4 envs batched, per env", f"{result['select_action_batch4']['per_env_ms']} ms "
-         f"({r['batch4_per_env_over_batch1']}x of batch 1)"),
-        *_train_rows("full size", result["train_full_size"]),
-        *_train_rows("`metaworld_cpu.json`", result["train_metaworld_cpu"]),
-        ("  bf16 vs fp32 loss, 20 steps from the same weights: max relative gap",
-         f"{result['train_metaworld_cpu']['loss_curve']['max_relative_gap']:.2%}"),
-        ("  fp32 step by phase: data + preprocessor / forward / backward / optimizer",
-         " / ".join(f"{v} ms" for v in _phase_sums(result["train_metaworld_cpu"]["phases_fp32_ms"]))),
-        ("  fp32 step by operator", _shares(result["train_metaworld_cpu"]["profile_fp32"])),
-        ("  bf16 step by operator", _shares(result["train_metaworld_cpu"]["profile_bf16_amp"])),
-        *([(f"`select_action` fp32 / bf16 autocast p50, {result['select_action_bf16']['steps']} steps",
-             f"{result['select_action_bf16']['fp32']['p50_ms']} / {result['select_action_bf16']['bf16']['p50_ms']} ms, "
-             f"{result['select_action_bf16']['token_agreement']:.1%} of tokens equal")]
-          if "select_action_bf16" in result else []),
-        ("peak memory (RSS)", f"{result['peak_memory']['rss_mb']} MB" + _cuda_memory(result["peak_memory"])),
-    ]
+    m, rows = result["machine"], []
+    if "select_action" in result:
+        r = result["ratios"]
+        rows += [
+            ("`select_action` p50 / p90 (closed loop, batch 1)",
+             f"{result['select_action']['p50_ms']} / {result['select_action']['p90_ms']} ms ({r['closed_loop_hz']} Hz)"),
+            ("floor: bare torchvision B3, one frame (same run)", f"{result['floor_bare_b3_one_frame']['p50_ms']} ms"),
+            ("`select_action` / floor", f"{r['select_action_over_floor']}x"),
+            ("  of which: encode the new frame / transformer pass",
+             f"{result['breakdown']['encode_new_frame']['p50_ms']} / "
+             f"{result['breakdown']['transformer_pass']['p50_ms']} ms"),
+            ("naive: re-encode 6 frames, one pass", f"{result['naive_recompute_6_frames']['p50_ms']} ms "
+             f"({r['naive_over_select_action']}x slower)"),
+            ("naive: re-encode 6 frames, 11 autoregressive passes",
+             f"{result['naive_recompute_6_frames_autoregressive_decoding']['p50_ms']} ms "
+             f"({r['naive_autoregressive_over_select_action']}x slower)"),
+            ("autoregressive ablation (token cache, 11 passes)",
+             f"{result['autoregressive_ablation_select_action']['p50_ms']} ms "
+             f"({r['autoregressive_over_select_action']}x slower)"),
+            ("4 envs batched, per env", f"{result['select_action_batch4']['per_env_ms']} ms "
+             f"({r['batch4_per_env_over_batch1']}x of batch 1)"),
+        ]
+    if "train_full_size" in result:
+        rows += _train_rows("full size", result["train_full_size"])
+    if "train_metaworld_cpu" in result:
+        mw = result["train_metaworld_cpu"]
+        rows += _train_rows("`metaworld_cpu.json`", mw)
+        if "allocator" in mw:
+            alloc = mw["allocator"]
+            rows.append(("  fp32 step, glibc's default malloc / `cpu_keep_freed_memory` (separate processes)",
+                         f"{alloc['glibc_default']['step_ms']} / {alloc['keep_freed_memory']['step_ms']} ms "
+                         f"({alloc['speedup']}x); page faults per step "
+                         f"{alloc['glibc_default']['page_faults_per_step']:,} / "
+                         f"{alloc['keep_freed_memory']['page_faults_per_step']:,}"))
+        rows += [
+            ("  bf16 vs fp32 loss, 20 steps from the same weights: max relative gap",
+             f"{mw['loss_curve']['max_relative_gap']:.2%}"),
+            ("  fp32 step by phase: data + preprocessor / forward / backward / optimizer",
+             " / ".join(f"{v} ms" for v in _phase_sums(mw["phases_fp32_ms"]))),
+            ("  fp32 step by operator", _shares(mw["profile_fp32"])),
+            ("  bf16 step by operator", _shares(mw["profile_bf16_amp"])),
+        ]
+    if "select_action_bf16" in result:
+        bf16 = result["select_action_bf16"]
+        rows.append((f"`select_action` fp32 / bf16 autocast p50, {bf16['steps']} steps",
+                     f"{bf16['fp32']['p50_ms']} / {bf16['bf16']['p50_ms']} ms, {bf16['token_agreement']:.1%} of tokens equal"))
+    rows.append(("peak memory (RSS)", f"{result['peak_memory']['rss_mb']} MB" + _cuda_memory(result["peak_memory"])))
     head = (f"Full-size RT-1 ({result['params']['total'] / 1e6:.1f} M parameters) on {m['device']} "
             f"({m['name']}, {m['torch_threads']} threads, torch {m['torch']}):\n\n")
     return head + "| measure | value |\n|---|---|\n" + "\n".join(f"| {a} | {b} |" for a, b in rows)
@@ -484,11 +542,13 @@ def main() -> None:
                         help="select_action steps compared between fp32 and bf16 autocast (0 skips)")
     parser.add_argument("--compile", action="store_true",
                         help="also time torch.compile'd training (compiles for minutes on a CPU)")
+    parser.add_argument("--sections", nargs="+", choices=SECTIONS, default=list(SECTIONS),
+                        help="what to measure (default: all): select_action, the full-size or the CPU-sized training step")
     parser.add_argument("--output", help="also write the JSON here")
     parser.add_argument("--markdown", action="store_true", help="also print the README's Markdown table")
     args = parser.parse_args()
     result = run(args.device, args.repeats, args.steps, args.train_repeats, args.train_batch, args.agreement_steps,
-                 args.compile)
+                 args.compile, tuple(args.sections))
     text = json.dumps(result, indent=2)
     print(text)
     if args.output:

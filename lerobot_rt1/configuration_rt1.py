@@ -69,6 +69,11 @@ class RT1Config(PreTrainedConfig):
             ``select_action``. Off by default: on a CPU it compiles for minutes and does not run faster
             (``python -m lerobot_rt1.benchmark`` measures both).
         compile_backend: the ``torch.compile`` backend (``inductor``; ``aot_eager`` only traces).
+        cpu_keep_freed_memory: on a CPU, keep freed memory in the process instead of handing it back to
+            the kernel after every step (two glibc ``mallopt`` settings, process-wide, applied when the
+            policy is built; ``cpu_memory.py``). A training step then stops paying page faults for
+            fresh pages: 1.3x faster at ``configs/metaworld_cpu.json``'s shapes. The process keeps its
+            peak memory resident. No effect on CUDA or without glibc.
 
     Mixed precision: LeRobot's ``use_amp`` switch trains under bfloat16 autocast, on a CPU and on CUDA
     (``dtype`` below tells LeRobot which); the loss is computed in float32.
@@ -120,6 +125,7 @@ class RT1Config(PreTrainedConfig):
 
     use_compile: bool = False
     compile_backend: str = "inductor"
+    cpu_keep_freed_memory: bool = True
 
     def __post_init__(self):
         super().__post_init__()

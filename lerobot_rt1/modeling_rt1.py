@@ -29,6 +29,7 @@ from torch import Tensor, nn
 from lerobot_rt1.action_tokenizer import ActionTokenizer
 from lerobot_rt1.augmentation import random_shift
 from lerobot_rt1.configuration_rt1 import RT1Config
+from lerobot_rt1.cpu_memory import keep_freed_memory
 from lerobot_rt1.film_efficientnet import FiLMEfficientNet
 from lerobot_rt1.instruction_embedding import EMBEDDING_DIM
 from lerobot_rt1.model_card import checkpoint_step, dataset_summary, model_card
@@ -204,6 +205,8 @@ class RT1Policy(PreTrainedPolicy):
     def __init__(self, config: RT1Config, **kwargs):
         super().__init__(config)
         config.validate_features()
+        if config.cpu_keep_freed_memory and torch.device(config.device or "cpu").type == "cpu":
+            keep_freed_memory()
         self.model = RT1(config)
         self.action_tokenizer = ActionTokenizer(
             config.action_dim, config.num_bins, config.discrete_actions, config.action_binning

@@ -1,6 +1,7 @@
 """The examples run as documented (CI-sized arguments)."""
 
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -98,6 +99,16 @@ def test_metaworld_multitask_smoke(tmp_path):
     recording = json.loads((tmp_path / "res3/results.json").read_text())["recording"]
     assert recording["tasks"]["reach-v3"]["episodes"] == 3 and recording["extends"]["episodes"] == {"reach-v3": 2}
     assert recording["tasks"]["reach-v3"]["seeds"][:2] == results["recording"]["tasks"]["reach-v3"]["seeds"]
+    # the scaling stage alone, on a new --out with no MT10 recording: it adds to the study's results
+    with pytest.raises(AssertionError, match="does not exist: run the study first"):
+        run("metaworld_multitask.py", *more, f"--out={tmp_path / 'mw4'}", f"--results={tmp_path / 'none'}",
+            "--scaling-only")
+    shutil.copytree(tmp_path / "res", tmp_path / "res4")
+    run("metaworld_multitask.py", *more, "--scaling-demos", "1",
+        f"--out={tmp_path / 'mw4'}", f"--results={tmp_path / 'res4'}", "--scaling-only")
+    alone = json.loads((tmp_path / "res4/results.json").read_text())
+    assert not (tmp_path / "mw4/dataset").exists() and set(alone["scaling"]["runs"]) == {"1"}
+    assert {k: v for k, v in alone.items() if k != "scaling"} == {k: v for k, v in results.items() if k != "scaling"}
 
 
 def test_metaworld_eval_frames(tmp_path):

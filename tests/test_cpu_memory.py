@@ -1,0 +1,24 @@
+"""cpu_keep_freed_memory: the CPU training step stops faulting in fresh pages every step."""
+
+import json
+
+from helpers import tiny_config
+
+from lerobot_rt1 import RT1Config
+from lerobot_rt1 import benchmark as bench
+
+
+def test_keep_freed_memory_is_a_saved_default(tmp_path):
+    assert RT1Config(device="cpu").cpu_keep_freed_memory is True
+    tiny_config(cpu_keep_freed_memory=False)._save_pretrained(tmp_path)
+    assert json.loads((tmp_path / "config.json").read_text())["cpu_keep_freed_memory"] is False
+
+
+def test_keep_freed_memory_removes_the_page_faults_of_each_training_step():
+    # each variant in its own process (the mallopt settings are process-wide), CPU-sized RT-1 at batch 4
+    rows = bench._allocator_compare(rounds=1, steps=2, batch_size=4)
+    default, keep = rows["glibc_default"], rows["keep_freed_memory"]
+    assert not default["in_effect"] and keep["in_effect"]
+    assert default["page_faults_per_step"] > 5_000, default  # glibc hands the step's memory back each time
+    assert keep["page_faults_per_step"] < default["page_faults_per_step"] / 10, rows
+    assert default["step_ms"] > 0 and keep["step_ms"] > 0 and rows["speedup"] > 0
