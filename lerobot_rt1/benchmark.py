@@ -320,7 +320,8 @@ def _allocator_child(keep: bool, steps: int, batch_size: int) -> None:
         step()
         times.append((time.perf_counter() - start) * 1e3)
         faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
-    print(json.dumps({"step_ms": times, "faults": faults, "in_effect": bool(cpu_memory._applied)}))
+    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(json.dumps({"step_ms": times, "faults": faults, "in_effect": bool(cpu_memory._applied), "rss_mb": rss_mb}))
 
 
 def _allocator_compare(rounds: int, steps: int, batch_size: int = 16) -> dict:
@@ -337,7 +338,8 @@ def _allocator_compare(rounds: int, steps: int, batch_size: int = 16) -> dict:
         times = [t for r in results for t in r["step_ms"]]
         faults = [f for r in results for f in r["faults"]]
         rows[name] = {"step_ms": round(statistics.median(times), 1), "page_faults_per_step": int(statistics.median(faults)),
-                      "steps": len(times), "in_effect": all(r["in_effect"] for r in results)}
+                      "steps": len(times), "in_effect": all(r["in_effect"] for r in results),
+                      "peak_rss_mb": round(max(r["rss_mb"] for r in results), 1)}
     speedup = rows["glibc_default"]["step_ms"] / rows["keep_freed_memory"]["step_ms"]
     return {"batch_size": batch_size, "precision": "fp32", **rows, "speedup": round(speedup, 2)}
 
@@ -354,6 +356,7 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
             "device": device,
             "name": torch.cuda.get_device_name() if device.startswith("cuda") else _cpu_name(),
             "torch_threads": torch.get_num_threads(),
+            **({"native_bf16": torch.ops.mkldnn._is_mkldnn_bf16_supported()} if device == "cpu" else {}),
             "torch": torch.__version__,
         },
         "config": {"camera": "1 x 300x300", "history": config.n_obs_steps, "backbone": config.vision_backbone,
@@ -512,7 +515,8 @@ def markdown_table(result: dict) -> str:
                          f"{alloc['glibc_default']['step_ms']} / {alloc['keep_freed_memory']['step_ms']} ms "
                          f"({alloc['speedup']}x); page faults per step "
                          f"{alloc['glibc_default']['page_faults_per_step']:,} / "
-                         f"{alloc['keep_freed_memory']['page_faults_per_step']:,}"))
+                         f"{alloc['keep_freed_memory']['page_faults_per_step']:,}; peak RSS "
+                         f"{alloc['glibc_default']['peak_rss_mb']} / {alloc['keep_freed_memory']['peak_rss_mb']} MB"))
         rows += [
             ("  bf16 vs fp32 loss, 20 steps from the same weights: max relative gap",
              f"{mw['loss_curve']['max_relative_gap']:.2%}"),
