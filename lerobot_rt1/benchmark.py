@@ -330,15 +330,17 @@ def _allocator_compare(rounds: int, steps: int, batch_size: int = 16) -> dict:
     runs = {"glibc_default": [], "keep_freed_memory": []}
     for _ in range(rounds):
         for name, keep in (("glibc_default", False), ("keep_freed_memory", True)):
-            code = f"from lerobot_rt1.benchmark import _allocator_child; _allocator_child({keep}, {steps}, {batch_size})"
+            code = ("from lerobot_rt1.benchmark import _allocator_child; "
+                    f"_allocator_child({keep}, {steps}, {batch_size})")
             out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
             runs[name].append(json.loads(out.strip().splitlines()[-1]))
     rows = {}
     for name, results in runs.items():
         times = [t for r in results for t in r["step_ms"]]
         faults = [f for r in results for f in r["faults"]]
-        rows[name] = {"step_ms": round(statistics.median(times), 1), "page_faults_per_step": int(statistics.median(faults)),
-                      "steps": len(times), "in_effect": all(r["in_effect"] for r in results),
+        rows[name] = {"step_ms": round(statistics.median(times), 1),
+                      "page_faults_per_step": int(statistics.median(faults)), "steps": len(times),
+                      "in_effect": all(r["in_effect"] for r in results),
                       "peak_rss_mb": round(max(r["rss_mb"] for r in results), 1)}
     speedup = rows["glibc_default"]["step_ms"] / rows["keep_freed_memory"]["step_ms"]
     return {"batch_size": batch_size, "precision": "fp32", **rows, "speedup": round(speedup, 2)}
@@ -487,7 +489,8 @@ def markdown_table(result: dict) -> str:
         r = result["ratios"]
         rows += [
             ("`select_action` p50 / p90 (closed loop, batch 1)",
-             f"{result['select_action']['p50_ms']} / {result['select_action']['p90_ms']} ms ({r['closed_loop_hz']} Hz)"),
+             f"{result['select_action']['p50_ms']} / {result['select_action']['p90_ms']} ms "
+             f"({r['closed_loop_hz']} Hz)"),
             ("floor: bare torchvision B3, one frame (same run)", f"{result['floor_bare_b3_one_frame']['p50_ms']} ms"),
             ("`select_action` / floor", f"{r['select_action_over_floor']}x"),
             ("  of which: encode the new frame / transformer pass",
@@ -528,10 +531,12 @@ def markdown_table(result: dict) -> str:
     if "select_action_bf16" in result:
         bf16 = result["select_action_bf16"]
         rows.append((f"`select_action` fp32 / bf16 autocast p50, {bf16['steps']} steps",
-                     f"{bf16['fp32']['p50_ms']} / {bf16['bf16']['p50_ms']} ms, {bf16['token_agreement']:.1%} of tokens equal"))
+                     f"{bf16['fp32']['p50_ms']} / {bf16['bf16']['p50_ms']} ms, "
+                     f"{bf16['token_agreement']:.1%} of tokens equal"))
     rows.append(("peak memory (RSS)", f"{result['peak_memory']['rss_mb']} MB" + _cuda_memory(result["peak_memory"])))
-    head = (f"Full-size RT-1 ({result['params']['total'] / 1e6:.1f} M parameters) on {m['device']} "
-            f"({m['name']}, {m['torch_threads']} threads, torch {m['torch']}):\n\n")
+    model = (f"Full-size RT-1 ({result['params']['total'] / 1e6:.1f} M parameters)" if "select_action" in result
+             else "RT-1")
+    head = f"{model} on {m['device']} ({m['name']}, {m['torch_threads']} threads, torch {m['torch']}):\n\n"
     return head + "| measure | value |\n|---|---|\n" + "\n".join(f"| {a} | {b} |" for a, b in rows)
 
 
@@ -547,7 +552,8 @@ def main() -> None:
     parser.add_argument("--compile", action="store_true",
                         help="also time torch.compile'd training (compiles for minutes on a CPU)")
     parser.add_argument("--sections", nargs="+", choices=SECTIONS, default=list(SECTIONS),
-                        help="what to measure (default: all): select_action, the full-size or the CPU-sized training step")
+                        help="what to measure (default: all): select_action, the full-size or the CPU-sized "
+                             "training step")
     parser.add_argument("--output", help="also write the JSON here")
     parser.add_argument("--markdown", action="store_true", help="also print the README's Markdown table")
     args = parser.parse_args()

@@ -1,6 +1,7 @@
 """cpu_keep_freed_memory: the CPU training step stops faulting in fresh pages every step."""
 
 import json
+from pathlib import Path
 
 from helpers import tiny_config
 
@@ -22,3 +23,12 @@ def test_keep_freed_memory_removes_the_page_faults_of_each_training_step():
     assert default["page_faults_per_step"] > 5_000, default  # glibc hands the step's memory back each time
     assert keep["page_faults_per_step"] < default["page_faults_per_step"] / 10, rows
     assert default["step_ms"] > 0 and keep["step_ms"] > 0 and rows["speedup"] > 0
+
+
+def test_markdown_table_of_one_section():
+    # the committed CPU-sized-training-only result (`--sections train_metaworld_cpu`) and the full one
+    results = Path(__file__).parents[1] / "results"
+    part = bench.markdown_table(json.loads((results / "benchmark_cpu_train.json").read_text()))
+    assert part.startswith("RT-1 on cpu") and "glibc's default malloc" in part and "select_action" not in part
+    full = bench.markdown_table(json.loads((results / "benchmark_cpu.json").read_text()))
+    assert full.startswith("Full-size RT-1") and "`select_action` p50" in full and "full size, batch 2" in full
