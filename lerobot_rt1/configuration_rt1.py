@@ -72,7 +72,7 @@ class RT1Config(PreTrainedConfig):
         cpu_keep_freed_memory: on a CPU, keep freed memory in the process instead of handing it back to
             the kernel after every step (two glibc ``mallopt`` settings, process-wide, applied when the
             policy is built; ``cpu_memory.py``). A training step then stops paying page faults for
-            fresh pages: 1.25x faster at ``configs/metaworld_cpu.json``'s shapes. The process keeps its
+            fresh pages: 1.25x faster in fp32 at ``configs/metaworld_cpu.json``'s shapes. The process keeps its
             peak memory resident. No effect on CUDA or without glibc.
 
     Mixed precision: LeRobot's ``use_amp`` switch trains under bfloat16 autocast, on a CPU and on CUDA
