@@ -16,8 +16,9 @@ def test_keep_freed_memory_is_a_saved_default(tmp_path):
 
 
 def test_keep_freed_memory_removes_the_page_faults_of_each_training_step():
-    # each variant in its own process (the mallopt settings are process-wide), CPU-sized RT-1 at batch 4
-    rows = bench._allocator_compare(rounds=1, steps=2, batch_size=4)
+    # each variant in its own process (the mallopt settings are process-wide), CPU-sized RT-1 at the
+    # benchmark's batch 16 (at batch 4 glibc's own threshold sometimes settles and the faults vanish)
+    rows = bench._allocator_compare(rounds=1, steps=2, batch_size=16)
     default, keep = rows["glibc_default"], rows["keep_freed_memory"]
     assert not default["in_effect"] and keep["in_effect"]
     assert default["page_faults_per_step"] > 5_000, default  # glibc hands the step's memory back each time
