@@ -80,6 +80,16 @@ POLICIES = {
 }
 
 
+def rt1_amp(args: argparse.Namespace) -> tuple[str, ...]:
+    """``lerobot-train`` arguments for ``--rt1-amp``: the config's ``use_amp``, or bf16 autocast on / off."""
+    return () if args.rt1_amp == "config" else (f"--policy.use_amp={str(args.rt1_amp == 'on').lower()}",)
+
+
+def trained_use_amp(checkpoint: Path) -> bool:
+    """Whether the policy saved in ``checkpoint`` was trained under bf16 autocast (``use_amp``)."""
+    return json.loads((checkpoint / "config.json").read_text())["use_amp"]
+
+
 def trained_steps(out: Path) -> int:
     """Steps of the newest checkpoint under ``out`` (0 when there is none)."""
     state = out / "checkpoints/last/training_state/training_step.json"
@@ -87,22 +97,29 @@ def trained_steps(out: Path) -> int:
 
 
 def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, seed: int, size: int, config: Path,
-          extra: tuple[str, ...] = ()) -> float:
+          extra: tuple[str, ...] = (), save_every: int = 0) -> float:
     """Train ``policy`` for ``steps``; returns the training wall time in seconds (all legs together).
 
-    A finished run is reused; a run with fewer steps is continued with ``lerobot-train --resume=true``
-    (weights, optimizer, RNG and data order restored), its log appended.
+    A finished run is reused; a run with fewer steps (a longer schedule asked for, or a run stopped after
+    one of the checkpoints written every ``save_every`` steps; 0: only at the end) is continued with
+    ``lerobot-train --resume=true`` (weights, optimizer, RNG and data order restored), its log appended.
     """
+    save_freq = min(save_every, steps) if save_every > 0 else steps
     log = out.parent / f"{out.name}_train.log"
     done = trained_steps(out)
     if done >= steps:
         return json.loads((out / "wall_s.json").read_text())["wall_s"]
+    started = out.parent / f"{out.name}_train_started.json"
     if done:
-        previous = json.loads((out / "wall_s.json").read_text())["wall_s"]
+        if (out / "wall_s.json").exists():  # a finished shorter schedule
+            previous = json.loads((out / "wall_s.json").read_text())["wall_s"]
+        else:  # stopped after a periodic checkpoint: the time until that checkpoint (what came after is redone)
+            saved = (out / "checkpoints/last/training_state/training_step.json").resolve().stat().st_mtime
+            previous = saved - json.loads(started.read_text())["time"]
         leg = out.parent / f"{out.name}_train_resume_{done}.log"
         config = out / "checkpoints/last/pretrained_model/train_config.json"
         wall = previous + cli("lerobot-train", f"--config_path={config}", "--resume=true", f"--steps={steps}",
-                              f"--save_freq={steps}", log=leg, echo=True)
+                              f"--save_freq={save_freq}", log=leg, echo=True)
         with open(log, "a") as f:
             f.write(leg.read_text())
         (out / "wall_s.json").write_text(json.dumps({"wall_s": wall, "legs": [previous, wall - previous]}))
@@ -112,8 +129,9 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
     args = [*POLICIES[policy]["train"](config, size), f"--dataset.repo_id=local/{dataset.name}",
             f"--dataset.root={dataset}", "--dataset.video_backend=pyav", "--policy.device=cpu",
             "--policy.push_to_hub=false", "--num_workers=1", f"--steps={steps}", f"--batch_size={batch_size}",
-            f"--save_freq={steps}", f"--output_dir={out}", f"--seed={seed}", f"--log_freq={min(25, steps)}", *extra]
+            f"--save_freq={save_freq}", f"--output_dir={out}", f"--seed={seed}", f"--log_freq={min(25, steps)}", *extra]
     out.parent.mkdir(parents=True, exist_ok=True)
+    started.write_text(json.dumps({"time": time.time()}))
     wall = cli("lerobot-train", *args, log=log, echo=True)
     (out / "wall_s.json").write_text(json.dumps({"wall_s": wall}))
     return wall
@@ -350,6 +368,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=6000)
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--save-every", type=int, default=500,
+                        help="checkpoint every N training steps, so a stopped run resumes there (0: at the end only)")
+    parser.add_argument("--rt1-amp", choices=["config", "on", "off"], default="config",
+                        help="RT-1's bf16 autocast: as --config says, or on / off (off is faster on CPUs without "
+                             "native bfloat16); a finished run is reused whatever it used, and reported with it")
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--eval-max-steps", type=int, default=250, help="step cap of every evaluation episode")
     parser.add_argument("--swap", nargs="*",
@@ -419,7 +442,7 @@ def main() -> None:
     for name in POLICIES:  # train everything first: an evaluation needs no other policy
         if name in args.policies:
             wall = train(name, dataset, args.out / name, args.steps, args.batch_size, args.seed, args.size,
-                         args.config)
+                         args.config, extra=rt1_amp(args) if name == "rt1" else (), save_every=args.save_every)
         elif trained_steps(args.out / name) == args.steps:
             wall = json.loads((args.out / name / "wall_s.json").read_text())["wall_s"]
         else:
@@ -509,12 +532,13 @@ def scaling(args: argparse.Namespace, results: dict) -> None:
             continue
         episodes = "[" + ",".join(map(str, range(n))) + "]"
         wall = train("rt1", scaling_data, out, args.scaling_steps, args.batch_size, args.seed, args.size, args.config,
-                     extra=(f"--dataset.episodes={episodes}",))
+                     extra=(f"--dataset.episodes={episodes}", *rt1_amp(args)), save_every=args.save_every)
         run = args.out / f"scaling_{task}_runs" / f"eval_demos_{n}"
         result = evaluate(out / "checkpoints/last/pretrained_model", task, run, args.eval_episodes,
                           args.eval_max_steps, args.size, [], run=run_rt1, crop=args.crop)
         if result:
-            results["scaling"]["runs"][str(n)] = {**result, "demos": n, "train_wall_s": round(wall, 1)}
+            results["scaling"]["runs"][str(n)] = {**result, "demos": n, "train_wall_s": round(wall, 1),
+                                                  "use_amp": trained_use_amp(out / "checkpoints/last/pretrained_model")}
             write_results(results, args.results)
 
 

@@ -442,6 +442,8 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
         rows = result["train_metaworld_cpu"] = _train_compare(mw_variants, 16, train_repeats * 3, device, MW_HW)
         if device == "cpu":
             rows["allocator"] = _allocator_compare(2, train_repeats * 2)
+        rows["optimizer"] = _train_compare({"default": _copy(mw, optimizer_fused=False), "fused": mw}, 16,
+                                           train_repeats * 3, device, MW_HW)
         rows["loss_curve"] = _loss_curve_match(mw, 16, 20, device, MW_HW)
         rows["profile_fp32"] = _profile_step(mw, 16, device, MW_HW)
         rows["profile_bf16_amp"] = _profile_step(_copy(mw, use_amp=True), 16, device, MW_HW)
@@ -520,6 +522,10 @@ def markdown_table(result: dict) -> str:
                          f"{alloc['glibc_default']['page_faults_per_step']:,} / "
                          f"{alloc['keep_freed_memory']['page_faults_per_step']:,}; peak RSS "
                          f"{alloc['glibc_default']['peak_rss_mb']} / {alloc['keep_freed_memory']['peak_rss_mb']} MB"))
+        if "optimizer" in mw:
+            opt = mw["optimizer"]
+            rows.append(("  fp32 step, torch's default Adam / fused Adam (`optimizer_fused`)",
+                         f"{opt['default']['step_ms']} / {opt['fused']['step_ms']} ms ({opt['fused']['speedup']}x)"))
         rows += [
             ("  bf16 vs fp32 loss, 20 steps from the same weights: max relative gap",
              f"{mw['loss_curve']['max_relative_gap']:.2%}"),

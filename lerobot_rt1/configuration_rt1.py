@@ -7,12 +7,22 @@ from dataclasses import dataclass, field
 import torch
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import FeatureType
-from lerobot.optim import AdamConfig
+from lerobot.optim import AdamConfig, OptimizerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_rt1.action_tokenizer import BINNING_RULES
 from lerobot_rt1.film_efficientnet import PADDING_MODES, token_grid
 from lerobot_rt1.transformer import FEED_FORWARD_TYPES
+
+
+@OptimizerConfig.register_subclass("rt1_adam")
+@dataclass
+class RT1AdamConfig(AdamConfig):
+    """LeRobot's ``adam`` optimizer config plus torch's ``fused`` switch (``--optimizer.fused``): True
+    runs Adam as one fused kernel over all parameters (CPU and CUDA); None lets torch choose (a loop
+    over the parameters on a CPU, ``foreach`` on CUDA). Same update either way, up to rounding."""
+
+    fused: bool | None = None
 
 
 @PreTrainedConfig.register_subclass("rt1")
@@ -65,6 +75,9 @@ class RT1Config(PreTrainedConfig):
             embeds the ``task`` string with the Universal Sentence Encoder.
         optimizer_lr / optimizer_eps / optimizer_weight_decay / optimizer_grad_clip_norm: Adam preset
             (RT-1: lr 1e-4, eps 1e-7, no weight decay).
+        optimizer_fused: the preset's Adam runs fused (``RT1AdamConfig``, type ``rt1_adam``): one kernel
+            for all parameters instead of a loop over them, the same update up to rounding. False: torch's
+            default implementation.
         use_compile: ``torch.compile`` the image encoder, TokenLearner and transformer, for training and
             ``select_action``. Off by default: on a CPU it compiles for minutes and does not run faster
             (``python -m lerobot_rt1.benchmark`` measures both).
@@ -122,6 +135,7 @@ class RT1Config(PreTrainedConfig):
     optimizer_eps: float = 1e-7
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
+    optimizer_fused: bool = True
 
     use_compile: bool = False
     compile_backend: str = "inductor"
@@ -172,12 +186,13 @@ class RT1Config(PreTrainedConfig):
         """Image tokens of all cameras, plus one state token if ``use_state``."""
         return len(self.image_features) * self.tokens_per_image + int(self.use_state)
 
-    def get_optimizer_preset(self) -> AdamConfig:
-        return AdamConfig(
+    def get_optimizer_preset(self) -> RT1AdamConfig:
+        return RT1AdamConfig(
             lr=self.optimizer_lr,
             eps=self.optimizer_eps,
             weight_decay=self.optimizer_weight_decay,
             grad_clip_norm=self.optimizer_grad_clip_norm,
+            fused=True if self.optimizer_fused else None,
         )
 
     def get_scheduler_preset(self) -> None:

@@ -1,8 +1,10 @@
+import copy
 import json
 from pathlib import Path
 
 import draccus
 import pytest
+import torch
 from helpers import tiny_config
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.train import TrainPipelineConfig
@@ -21,8 +23,28 @@ def test_defaults_are_rt1():
     assert c.observation_delta_indices == c.action_delta_indices == [-5, -4, -3, -2, -1, 0]
     assert c.reward_delta_indices is None
     optimizer = c.get_optimizer_preset()
-    assert (optimizer.type, optimizer.lr, optimizer.eps) == ("adam", 1e-4, 1e-7)
+    assert (optimizer.type, optimizer.lr, optimizer.eps, optimizer.fused) == ("rt1_adam", 1e-4, 1e-7, True)
     assert c.pretrained_backbone_weights == "EfficientNet_B3_Weights.IMAGENET1K_V1"
+
+
+def test_fused_adam_preset_matches_torch_default():
+    # the preset's fused Adam makes the same updates as torch's default (for-loop) Adam, up to rounding
+    torch.manual_seed(0)
+    models = [torch.nn.Sequential(torch.nn.Linear(8, 16), torch.nn.LayerNorm(16), torch.nn.Linear(16, 4))]
+    models.append(copy.deepcopy(models[0]))
+    fused, plain = (tiny_config(optimizer_fused=f, optimizer_lr=1e-2) for f in (True, False))
+    optimizers = [fused.get_optimizer_preset().build(models[0].parameters()),
+                  plain.get_optimizer_preset().build(models[1].parameters())]
+    assert optimizers[0].defaults["fused"] is True and not optimizers[1].defaults["fused"]
+    x, start = torch.randn(32, 8), copy.deepcopy(models[0])
+    for _ in range(20):
+        for model, optimizer in zip(models, optimizers, strict=True):
+            model(x).square().mean().backward()
+            optimizer.step()
+            optimizer.zero_grad()
+    for a, b in zip(models[0].parameters(), models[1].parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    assert (models[0][0].weight - start[0].weight).abs().max() > 0.05  # 20 steps of lr 1e-2 moved it
 
 
 def test_validate_features_errors_name_what_is_wrong():

@@ -31,5 +31,6 @@ def test_markdown_table_of_one_section():
     results = Path(__file__).parents[1] / "results"
     part = bench.markdown_table(json.loads((results / "benchmark_cpu_train.json").read_text()))
     assert part.startswith("RT-1 on cpu") and "glibc's default malloc" in part and "select_action" not in part
+    assert "torch's default Adam / fused Adam" in part
     full = bench.markdown_table(json.loads((results / "benchmark_cpu.json").read_text()))
     assert full.startswith("Full-size RT-1") and "`select_action` p50" in full and "full size, batch 2" in full

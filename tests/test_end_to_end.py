@@ -51,6 +51,7 @@ def test_resume_continues_the_run(trained):
     (run / "checkpoints/last").symlink_to("000002")
     config = run / "checkpoints/000002/pretrained_model/train_config.json"
     cfg = json.loads(config.read_text())
+    assert cfg["optimizer"]["type"] == "rt1_adam" and cfg["optimizer"]["fused"] is True  # parsed again on resume
     cfg["output_dir"] = str(run)
     config.write_text(json.dumps(cfg))
     log = lerobot_cli("lerobot-train", f"--config_path={config}", "--resume=true", "--steps=5")

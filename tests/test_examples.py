@@ -104,11 +104,24 @@ def test_metaworld_multitask_smoke(tmp_path):
         run("metaworld_multitask.py", *more, f"--out={tmp_path / 'mw4'}", f"--results={tmp_path / 'none'}",
             "--scaling-only")
     shutil.copytree(tmp_path / "res", tmp_path / "res4")
-    run("metaworld_multitask.py", *more, "--scaling-demos", "1",
-        f"--out={tmp_path / 'mw4'}", f"--results={tmp_path / 'res4'}", "--scaling-only")
+    alone_args = [*more, "--scaling-demos", "1", f"--out={tmp_path / 'mw4'}", f"--results={tmp_path / 'res4'}",
+                  "--scaling-only", "--save-every=1", "--rt1-amp=off"]
+    run("metaworld_multitask.py", *alone_args)
     alone = json.loads((tmp_path / "res4/results.json").read_text())
     assert not (tmp_path / "mw4/dataset").exists() and set(alone["scaling"]["runs"]) == {"1"}
     assert {k: v for k, v in alone.items() if k != "scaling"} == {k: v for k, v in results.items() if k != "scaling"}
+    assert alone["scaling"]["runs"]["1"]["use_amp"] is False and results["scaling"]["runs"]["1"]["use_amp"] is True
+    # a run stopped after its periodic checkpoint at step 1 resumes there, its wall time counted to that checkpoint
+    demos = tmp_path / "mw4/scaling_reach-v3_runs/demos_1"
+    shutil.rmtree(demos / "checkpoints/000002")
+    (demos / "wall_s.json").unlink()
+    (demos / "checkpoints/last").unlink()
+    (demos / "checkpoints/last").symlink_to("000001")
+    resumed = run("metaworld_multitask.py", *alone_args)
+    assert "--resume=true" in resumed and (demos.parent / "demos_1_train_resume_1.log").is_file()
+    assert (demos / "checkpoints/000002/pretrained_model/model.safetensors").is_file()
+    first_leg, total = json.loads((demos / "wall_s.json").read_text())["legs"]
+    assert 0 < first_leg < alone["scaling"]["runs"]["1"]["train_wall_s"] and total > 0
 
 
 def test_metaworld_eval_frames(tmp_path):
