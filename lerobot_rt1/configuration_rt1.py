@@ -18,9 +18,10 @@ from lerobot_rt1.transformer import FEED_FORWARD_TYPES
 @OptimizerConfig.register_subclass("rt1_adam")
 @dataclass
 class RT1AdamConfig(AdamConfig):
-    """LeRobot's ``adam`` optimizer config plus torch's ``fused`` switch (``--optimizer.fused``): True
-    runs Adam as one fused kernel over all parameters (CPU and CUDA); None lets torch choose (a loop
-    over the parameters on a CPU, ``foreach`` on CUDA). Same update either way, up to rounding."""
+    """LeRobot's ``adam`` optimizer config plus torch's ``fused`` switch: True runs Adam as one fused
+    kernel over all parameters (CPU and CUDA); None lets torch choose (a loop over the parameters on a
+    CPU, ``foreach`` on CUDA). Same update either way, up to rounding. RT-1's preset sets it from
+    ``RT1Config.optimizer_fused``."""
 
     fused: bool | None = None
 
