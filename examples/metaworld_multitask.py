@@ -301,8 +301,12 @@ def write_results(results: dict, results_dir: Path) -> None:
     scaling = results.get("scaling")
     if scaling and scaling["runs"]:
         runs = sorted(scaling["runs"].values(), key=lambda r: r["demos"])
-        points = ", ".join(f"{r['demos']} demos {r['success']:.0%}" for r in runs)
-        lines += ["", f"Data scaling, RT-1 on `{scaling['task']}` alone, {scaling['steps']} steps: {points}."]
+        precision = {"bf16 autocast" if r.get("use_amp", True) else "fp32" for r in runs}
+        points = ", ".join(f"{r['demos']} demos {r['success']:.0%}"
+                           + (f" ({'bf16' if r.get('use_amp', True) else 'fp32'})" if len(precision) > 1 else "")
+                           for r in runs)
+        trained = f" in {precision.pop()}" if len(precision) == 1 else ""
+        lines += ["", f"Data scaling, RT-1 on `{scaling['task']}` alone, {scaling['steps']} steps{trained}: {points}."]
     walls = results["wall_s"]
     parts = [f"recording {walls['record'] / 60:.1f} min"] + [
         f"{POLICIES[n]['label']} training {w / 60:.1f} min" for n, w in walls.get("train", {}).items()] + [
