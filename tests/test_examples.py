@@ -120,8 +120,8 @@ def test_metaworld_multitask_smoke(tmp_path):
     resumed = run("metaworld_multitask.py", *alone_args)
     assert "--resume=true" in resumed and (demos.parent / "demos_1_train_resume_1.log").is_file()
     assert (demos / "checkpoints/000002/pretrained_model/model.safetensors").is_file()
-    first_leg, total = json.loads((demos / "wall_s.json").read_text())["legs"]
-    assert 0 < first_leg < alone["scaling"]["runs"]["1"]["train_wall_s"] and total > 0
+    first_leg, second_leg = json.loads((demos / "wall_s.json").read_text())["legs"]
+    assert 0 < first_leg < alone["scaling"]["runs"]["1"]["train_wall_s"] and second_leg > 0
 
 
 def test_metaworld_eval_frames(tmp_path):
