@@ -7,4 +7,5 @@ cd "$(dirname "$0")/.."
 bash scripts/setup_env.sh
 export HF_HUB_OFFLINE=1 MUJOCO_GL=egl
 if [ $# -eq 0 ]; then set -- tests; fi
-.venv/bin/python -m pytest -q -p no:cacheprovider "$@"
+# --durations: the slowest tests and their times close every run (CI time is budgeted).
+.venv/bin/python -m pytest -q -p no:cacheprovider --durations=20 "$@"
