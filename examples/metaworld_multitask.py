@@ -341,6 +341,7 @@ def write_results(results: dict, results_dir: Path) -> None:
         points = sorted((int(n), r["success"]) for n, r in scaling["runs"].items())
         axes[2].plot(*zip(*points, strict=True), marker="o")
         axes[2].set_xscale("log")
+        axes[2].minorticks_off()
         axes[2].set_xticks([n for n, _ in points], [str(n) for n, _ in points])
     axes[2].set_ylim(0, 1.05)
     axes[2].set_xlabel("demonstrations")
