@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Create .venv (Python 3.12) with lerobot_policy_rt1 installed in editable mode and its test extras.
-# Idempotent: a second run only re-checks the install.
+# Idempotent: a second run re-installs only if pyproject.toml changed, then checks the imports.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -19,7 +19,13 @@ if [ ! -x .venv/bin/python ]; then
   echo "Creating .venv with $py"
   "$py" -m venv .venv
 fi
-.venv/bin/python -m pip install --quiet --upgrade pip
-echo "Installing lerobot_policy_rt1 and its dependencies into .venv (first run downloads torch, a few minutes)"
-.venv/bin/python -m pip install --quiet -e ".[test]"
+# pip re-resolves every dependency even when nothing changed (~1 min): skip it while pyproject.toml is the
+# one the last install used.
+stamp=.venv/.installed-pyproject.sha256
+if [ "$(cat "$stamp" 2>/dev/null)" != "$(sha256sum pyproject.toml)" ]; then
+  .venv/bin/python -m pip install --quiet --upgrade pip
+  echo "Installing lerobot_policy_rt1 and its dependencies into .venv (first run downloads torch, a few minutes)"
+  .venv/bin/python -m pip install --quiet -e ".[test]"
+  sha256sum pyproject.toml > "$stamp"
+fi
 .venv/bin/python -c "import lerobot, torch, lerobot_rt1; print(f'lerobot {lerobot.__version__}, torch {torch.__version__}: ready')"
