@@ -146,27 +146,38 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: i
     ``metaworld_eval.py`` (LeRobot's evaluation loop), one env at a time (``--eval.batch_size=1``): a
     vectorised batch steps every env until the slowest episode ends, while one at a time each episode
     stops when it is solved; the seeds and success rate are the same either way. Videos in ``out/videos``.
-    ``run=False`` only reads a finished evaluation (None when there is none).
+    A finished evaluation of fewer episodes is extended, not redone: the missing seeds run into
+    ``out_from<first seed>`` and the episodes join in seed order (one of more episodes than asked is an
+    error). ``run=False`` only reads a finished evaluation (None when there is none).
     """
-    info_file = out / "eval_info.json"
-    if not info_file.exists() and not run:
-        return None
-    if not info_file.exists():
-        out.parent.mkdir(parents=True, exist_ok=True)
-        start = time.time()
-        resize = [] if size is None else [f"--observation-size={size}"]
-        if crop:
-            resize.append("--observation-crop=" + ",".join(map(str, crop)))
-        cli("python", str(Path(__file__).parent / "metaworld_eval.py"), *resize, f"--max-episode-steps={max_steps}",
-            f"--policy.path={checkpoint}", "--policy.device=cpu", *setting,
-            "--env.type=metaworld", f"--env.task={task}", f"--eval.n_episodes={episodes}", "--eval.batch_size=1",
-            f"--seed={EVAL_SEED}", f"--output_dir={out}", log=out.parent / f"{out.name}.log")
-        (out / "wall_s.json").write_text(json.dumps({"wall_s": round(time.time() - start, 1)}))
-    info = json.loads(info_file.read_text())
-    successes = [bool(s) for task_info in info["per_task"] for s in task_info["metrics"]["successes"]]
+    successes, wall_s, part, first = [], 0.0, out, EVAL_SEED
+    while len(successes) < episodes:
+        info_file = part / "eval_info.json"
+        if not info_file.exists():
+            if not run:
+                return None
+            part.parent.mkdir(parents=True, exist_ok=True)
+            start = time.time()
+            resize = [] if size is None else [f"--observation-size={size}"]
+            if crop:
+                resize.append("--observation-crop=" + ",".join(map(str, crop)))
+            cli("python", str(Path(__file__).parent / "metaworld_eval.py"), *resize,
+                f"--max-episode-steps={max_steps}", f"--policy.path={checkpoint}", "--policy.device=cpu", *setting,
+                "--env.type=metaworld", f"--env.task={task}", f"--eval.n_episodes={episodes - len(successes)}",
+                "--eval.batch_size=1", f"--seed={first}", f"--output_dir={part}", log=part.parent / f"{part.name}.log")
+            (part / "wall_s.json").write_text(json.dumps({"wall_s": round(time.time() - start, 1)}))
+        info = json.loads(info_file.read_text())
+        done = [bool(s) for task_info in info["per_task"] for s in task_info["metrics"]["successes"]]
+        if len(successes) + len(done) > episodes:
+            raise SystemExit(f"{part} holds {len(done)} episodes from seed {first}, more than the {episodes} asked "
+                             f"for in all: ask for {len(successes) + len(done)} or choose another --out")
+        successes += done
+        wall_s += json.loads((part / "wall_s.json").read_text())["wall_s"]
+        first = EVAL_SEED + len(successes)
+        part = out.parent / f"{out.name}_from{first}"
     return {"success": sum(successes) / len(successes), "episodes": len(successes),
             "seeds": list(range(EVAL_SEED, EVAL_SEED + len(successes))), "successes": successes,
-            "max_steps": max_steps, "wall_s": json.loads((out / "wall_s.json").read_text())["wall_s"]}
+            "max_steps": max_steps, "wall_s": round(wall_s, 1)}
 
 
 def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int], max_steps: int, size: int,
@@ -302,7 +313,7 @@ def write_results(results: dict, results_dir: Path) -> None:
     if scaling and scaling["runs"]:
         runs = sorted(scaling["runs"].values(), key=lambda r: r["demos"])
         precision = {"bf16 autocast" if r.get("use_amp", True) else "fp32" for r in runs}
-        points = ", ".join(f"{r['demos']} demos {r['success']:.0%}"
+        points = ", ".join(f"{r['demos']} demos {r['success']:.0%} ({sum(r['successes'])}/{r['episodes']})"
                            + (f" ({'bf16' if r.get('use_amp', True) else 'fp32'})" if len(precision) > 1 else "")
                            for r in runs)
         trained = f" in {precision.pop()}" if len(precision) == 1 else ""
@@ -389,6 +400,9 @@ def main() -> None:
     parser.add_argument("--scaling-task", default="reach-v3")
     parser.add_argument("--scaling-demos", nargs="*", type=int, default=[10, 25, 50, 100])
     parser.add_argument("--scaling-steps", type=int, default=2000)
+    parser.add_argument("--scaling-eval-episodes", type=int, default=30,
+                        help="episodes per scaling point (seeds from 10000 on, as every evaluation): points a few "
+                             "episodes apart need more than the study's 10 to be told apart")
     parser.add_argument("--until", choices=["record", "train", "eval", "checks", "scaling"], default="scaling",
                         help="stop after this stage")
     parser.add_argument("--scaling-only", action="store_true",
@@ -539,7 +553,7 @@ def scaling(args: argparse.Namespace, results: dict) -> None:
         wall = train("rt1", scaling_data, out, args.scaling_steps, args.batch_size, args.seed, args.size, args.config,
                      extra=(f"--dataset.episodes={episodes}", *rt1_amp(args)), save_every=args.save_every)
         run = args.out / f"scaling_{task}_runs" / f"eval_demos_{n}"
-        result = evaluate(out / "checkpoints/last/pretrained_model", task, run, args.eval_episodes,
+        result = evaluate(out / "checkpoints/last/pretrained_model", task, run, args.scaling_eval_episodes,
                           args.eval_max_steps, args.size, [], run=run_rt1, crop=args.crop)
         if result:
             results["scaling"]["runs"][str(n)] = {**result, "demos": n, "train_wall_s": round(wall, 1),

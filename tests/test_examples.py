@@ -53,7 +53,7 @@ def test_metaworld_multitask_smoke(tmp_path):
     args = [f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", "--tasks", "reach-v3", "--episodes=2",
             "--size=64", "--steps=2", "--batch-size=2", "--eval-episodes=1", "--eval-max-steps=4",
             "--swap", "reach-v3:push-v3", "--seen", "reach-v3", "--act-check=reach-v3", "--scaling-demos", "1", "2",
-            "--scaling-steps=2", "--crop", "80", "100", "320", "320"]
+            "--scaling-steps=2", "--scaling-eval-episodes=1", "--crop", "80", "100", "320", "320"]
     run("metaworld_multitask.py", *args)
     results = json.loads((tmp_path / "res/results.json").read_text())
     assert results["recording"]["tasks"]["reach-v3"]["episodes"] == 2
@@ -122,6 +122,15 @@ def test_metaworld_multitask_smoke(tmp_path):
     assert (demos / "checkpoints/000002/pretrained_model/model.safetensors").is_file()
     first_leg, second_leg = json.loads((demos / "wall_s.json").read_text())["legs"]
     assert 0 < first_leg < alone["scaling"]["runs"]["1"]["train_wall_s"] and second_leg > 0
+    # more evaluation episodes extend the finished ones: only the new seed runs, and they join in seed order
+    longer = run("metaworld_multitask.py", *alone_args, "--scaling-eval-episodes=2")
+    assert "lerobot-train" not in longer and "--seed=10001" in longer and "--seed=10000" not in longer
+    point, before = (json.loads((tmp_path / "res4/results.json").read_text())["scaling"]["runs"]["1"],
+                     alone["scaling"]["runs"]["1"])
+    assert point["episodes"] == 2 and point["seeds"] == [10_000, 10_001]
+    assert point["successes"][0] == before["successes"][0] and point["wall_s"] > before["wall_s"]
+    assert (demos.parent / "eval_demos_1_from10001/eval_info.json").is_file()
+    assert f"1 demos {point['success']:.0%} ({sum(point['successes'])}/2)" in (tmp_path / "res4/results.md").read_text()
 
 
 def test_metaworld_eval_frames(tmp_path):
