@@ -21,3 +21,9 @@ def _no_realtime_leak():
     yield
     now = current_scheduling()
     assert now == AT_START, f"the test process's (policy, priority) changed from {AT_START} to {now}"
+
+
+def pytest_collection_modifyitems(config, items):
+    """The slow tests first, the examples' (the longest) before the others, so that parallel workers
+    (`scripts/test.sh` runs pytest-xdist) start the long runs at once and end together."""
+    items.sort(key=lambda item: (item.get_closest_marker("slow") is None, item.path.name != "test_examples.py"))

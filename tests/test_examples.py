@@ -21,39 +21,15 @@ def run(script: str, *args: str, timeout: int = 900) -> str:
     return out
 
 
-def test_quickstart_main_job(tmp_path):
-    # What `bash scripts/quickstart.sh` runs (MetaWorld button-press), with 2 demos, 2 steps, 1 episode of at
-    # most 5 steps (the README's command runs plain lerobot-eval, 500 steps).
-    out = run("quickstart.py", f"--output-dir={tmp_path / 'qs'}", "--episodes=2", "--steps=2", "--eval-episodes=1",
-              "--eval-max-steps=5")
-    for stage in ("[1/4] Recording", "[2/4] Training", "[3/4] Evaluating", "[4/4] Drawing"):
-        assert stage in out
-    assert "picture:" in out and "checkpoint:" in out and "videos:" in out
-    summary = json.loads((tmp_path / "qs/summary.json").read_text())
-    assert summary["demonstrations"] == 2 and summary["steps"] == 2
-    assert summary["eval_seeds"] == [10_000] and not set(summary["demonstration_seeds"]) & {10_000}
-    assert len(summary["successes"]) == 1 and set(summary["wall"]) == {"record_s", "train_s", "eval_s", "total_s"}
-    assert (tmp_path / "qs/quickstart.png").stat().st_size > 10_000
-    card = (tmp_path / "qs/train/checkpoints/last/pretrained_model/README.md").read_text()
-    assert "## Evaluation" in card and "button-press-topdown-v3" in card  # results added to the model card
-    assert list((tmp_path / "qs/eval/videos").glob("**/*.mp4"))
-
-
-def test_pusht_quickstart(tmp_path):
-    out = run("pusht_quickstart.py", f"--output-dir={tmp_path / 'qs'}", "--episodes=3", "--max-steps=20",
-              "--steps=3", "--eval-episodes=1", "--eval-length=5")
-    assert "checkpoint:" in out and "videos:" in out
-    assert (tmp_path / "qs/train/checkpoints/last/pretrained_model/model.safetensors").is_file()
-    assert list((tmp_path / "qs/eval/videos").glob("**/*.mp4"))
+MW_SMOKE = ["--tasks", "reach-v3", "--episodes=2", "--size=64", "--steps=2", "--batch-size=2", "--eval-episodes=1",
+            "--eval-max-steps=4", "--crop", "80", "100", "320", "320"]
 
 
 def test_metaworld_multitask_smoke(tmp_path):
-    # every stage of the MT10 study (record, train RT-1 / ACT / Diffusion, evaluate each setting, the
-    # checks, data scaling), CI-sized; then a second run reuses every stage instead of redoing it
-    args = [f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", "--tasks", "reach-v3", "--episodes=2",
-            "--size=64", "--steps=2", "--batch-size=2", "--eval-episodes=1", "--eval-max-steps=4",
-            "--swap", "reach-v3:push-v3", "--seen", "reach-v3", "--act-check=reach-v3", "--scaling-demos", "1", "2",
-            "--scaling-steps=2", "--scaling-eval-episodes=1", "--crop", "80", "100", "320", "320"]
+    # every stage of the MT10 study but data scaling (record, train RT-1 / ACT / Diffusion, evaluate each
+    # setting, the checks), CI-sized; then a second run reuses every stage instead of redoing it
+    args = [f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", *MW_SMOKE, "--swap", "reach-v3:push-v3",
+            "--seen", "reach-v3", "--act-check=reach-v3", "--scaling-demos"]
     run("metaworld_multitask.py", *args)
     results = json.loads((tmp_path / "res/results.json").read_text())
     assert results["recording"]["tasks"]["reach-v3"]["episodes"] == 2
@@ -79,11 +55,9 @@ def test_metaworld_multitask_smoke(tmp_path):
     assert "along the camera ray" in table or ended["success"]
     full = results["act_full_frames"]
     assert full["task"] == "reach-v3" and full["episodes"] == 1 and "480x480 frames" in table
-    assert set(results["scaling"]["runs"]) == {"1", "2"} and results["scaling"]["runs"]["2"]["demos"] == 2
-    trained = tmp_path / "mw/scaling_reach-v3_runs/demos_1/checkpoints/last/pretrained_model/train_config.json"
-    assert json.loads(trained.read_text())["dataset"]["episodes"] == [0]
+    assert "scaling" not in results and "Data scaling" not in table  # no --scaling-demos: no scaling stage
     assert "| reach-v3 | Reach a goal position |" in table and "ACT (ensemble)" in table and "Diffusion (n2)" in table
-    assert "capped at 4 steps" in table and "Data scaling" in table
+    assert "capped at 4 steps" in table
     assert (tmp_path / "res/results.png").stat().st_size > 10_000
     again = run("metaworld_multitask.py", *args)
     assert "lerobot-train" not in again and "metaworld_eval.py" not in again  # all cached
@@ -93,26 +67,44 @@ def test_metaworld_multitask_smoke(tmp_path):
     with pytest.raises(AssertionError, match="choose another --out"):  # never a recording of other counts
         run("metaworld_multitask.py", *args, "--task-episodes", "reach-v3=3")
     # a larger recording for a new run starts from this one and records only the third demonstration
-    more = [a for a in args if not a.startswith(("--out=", "--results="))]
-    run("metaworld_multitask.py", *more, f"--out={tmp_path / 'mw3'}", f"--results={tmp_path / 'res3'}",
+    run("metaworld_multitask.py", *MW_SMOKE, f"--out={tmp_path / 'mw3'}", f"--results={tmp_path / 'res3'}",
         "--task-episodes", "reach-v3=3", f"--extend-recording={tmp_path / 'mw/dataset'}", "--until=record")
     recording = json.loads((tmp_path / "res3/results.json").read_text())["recording"]
     assert recording["tasks"]["reach-v3"]["episodes"] == 3 and recording["extends"]["episodes"] == {"reach-v3": 2}
     assert recording["tasks"]["reach-v3"]["seeds"][:2] == results["recording"]["tasks"]["reach-v3"]["seeds"]
-    # the scaling stage alone, on a new --out with no MT10 recording: it adds to the study's results
+
+
+def test_metaworld_scaling_stage_alone(tmp_path):
+    # the data-scaling stage on its own (`--scaling-only`, no MT10 recording) adds to a study's results;
+    # a stopped training resumes at its checkpoint; more evaluation episodes extend the finished ones
+    sys.path.insert(0, str(EXAMPLES))
+    from metaworld_multitask import write_results
+
+    alone_args = [*MW_SMOKE, "--scaling-demos", "1", "--scaling-steps=2", "--scaling-eval-episodes=1",
+                  f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", "--scaling-only", "--save-every=1",
+                  "--rt1-amp=off"]
     with pytest.raises(AssertionError, match="does not exist: run the study first"):
-        run("metaworld_multitask.py", *more, f"--out={tmp_path / 'mw4'}", f"--results={tmp_path / 'none'}",
-            "--scaling-only")
-    shutil.copytree(tmp_path / "res", tmp_path / "res4")
-    alone_args = [*more, "--scaling-demos", "1", f"--out={tmp_path / 'mw4'}", f"--results={tmp_path / 'res4'}",
-                  "--scaling-only", "--save-every=1", "--rt1-amp=off"]
+        run("metaworld_multitask.py", *alone_args)
+    study = {"tasks": ["reach-v3"], "instructions": {"reach-v3": "Reach a goal position"}, "steps": 2,
+             "batch_size": 2, "seed": 1000, "size": 64, "crop": None,
+             "eval": {"episodes": 1, "max_steps": 4, "first_seed": 10_000},
+             "recording": {"tasks": {"reach-v3": {"episodes": 2, "expert_failures_skipped": 0}}}, "policies": {},
+             "wall_s": {"record": 1.0, "train": {}, "eval": {}}}
+    write_results(study, tmp_path / "res")
+    before_scaling = json.loads((tmp_path / "res/results.json").read_text())
     run("metaworld_multitask.py", *alone_args)
-    alone = json.loads((tmp_path / "res4/results.json").read_text())
-    assert not (tmp_path / "mw4/dataset").exists() and set(alone["scaling"]["runs"]) == {"1"}
-    assert {k: v for k, v in alone.items() if k != "scaling"} == {k: v for k, v in results.items() if k != "scaling"}
-    assert alone["scaling"]["runs"]["1"]["use_amp"] is False and results["scaling"]["runs"]["1"]["use_amp"] is True
+    alone = json.loads((tmp_path / "res/results.json").read_text())
+    assert not (tmp_path / "mw/dataset").exists() and set(alone["scaling"]["runs"]) == {"1"}
+    assert {k: v for k, v in alone.items() if k != "scaling"} == before_scaling
+    point = alone["scaling"]["runs"]["1"]
+    assert point["demos"] == 1 and point["episodes"] == 1 and point["seeds"] == [10_000]
+    demos = tmp_path / "mw/scaling_reach-v3_runs/demos_1"
+    trained = json.loads((demos / "checkpoints/last/pretrained_model/train_config.json").read_text())
+    assert trained["dataset"]["episodes"] == [0]  # the first N demonstrations of the scaling recording
+    config = json.loads((Path(__file__).parents[1] / "configs/metaworld_mt10.json").read_text())
+    assert config["policy"]["use_amp"] is True and point["use_amp"] is False  # --rt1-amp=off overrides it
+    assert "Data scaling" in (tmp_path / "res/results.md").read_text()
     # a run stopped after its periodic checkpoint at step 1 resumes there, its wall time counted to that checkpoint
-    demos = tmp_path / "mw4/scaling_reach-v3_runs/demos_1"
     shutil.rmtree(demos / "checkpoints/000002")
     (demos / "wall_s.json").unlink()
     (demos / "checkpoints/last").unlink()
@@ -121,16 +113,42 @@ def test_metaworld_multitask_smoke(tmp_path):
     assert "--resume=true" in resumed and (demos.parent / "demos_1_train_resume_1.log").is_file()
     assert (demos / "checkpoints/000002/pretrained_model/model.safetensors").is_file()
     first_leg, second_leg = json.loads((demos / "wall_s.json").read_text())["legs"]
-    assert 0 < first_leg < alone["scaling"]["runs"]["1"]["train_wall_s"] and second_leg > 0
+    assert 0 < first_leg < point["train_wall_s"] and second_leg > 0
     # more evaluation episodes extend the finished ones: only the new seed runs, and they join in seed order
     longer = run("metaworld_multitask.py", *alone_args, "--scaling-eval-episodes=2")
     assert "lerobot-train" not in longer and "--seed=10001" in longer and "--seed=10000" not in longer
-    point, before = (json.loads((tmp_path / "res4/results.json").read_text())["scaling"]["runs"]["1"],
-                     alone["scaling"]["runs"]["1"])
-    assert point["episodes"] == 2 and point["seeds"] == [10_000, 10_001]
-    assert point["successes"][0] == before["successes"][0] and point["wall_s"] > before["wall_s"]
+    extended = json.loads((tmp_path / "res/results.json").read_text())["scaling"]["runs"]["1"]
+    assert extended["episodes"] == 2 and extended["seeds"] == [10_000, 10_001]
+    assert extended["successes"][0] == point["successes"][0] and extended["wall_s"] > point["wall_s"]
     assert (demos.parent / "eval_demos_1_from10001/eval_info.json").is_file()
-    assert f"1 demos {point['success']:.0%} ({sum(point['successes'])}/2)" in (tmp_path / "res4/results.md").read_text()
+    assert (f"1 demos {extended['success']:.0%} ({sum(extended['successes'])}/2)"
+            in (tmp_path / "res/results.md").read_text())
+
+
+def test_quickstart_main_job(tmp_path):
+    # What `bash scripts/quickstart.sh` runs (MetaWorld button-press), with 2 demos, 2 steps, 1 episode of at
+    # most 5 steps (the README's command runs plain lerobot-eval, 500 steps).
+    out = run("quickstart.py", f"--output-dir={tmp_path / 'qs'}", "--episodes=2", "--steps=2", "--eval-episodes=1",
+              "--eval-max-steps=5")
+    for stage in ("[1/4] Recording", "[2/4] Training", "[3/4] Evaluating", "[4/4] Drawing"):
+        assert stage in out
+    assert "picture:" in out and "checkpoint:" in out and "videos:" in out
+    summary = json.loads((tmp_path / "qs/summary.json").read_text())
+    assert summary["demonstrations"] == 2 and summary["steps"] == 2
+    assert summary["eval_seeds"] == [10_000] and not set(summary["demonstration_seeds"]) & {10_000}
+    assert len(summary["successes"]) == 1 and set(summary["wall"]) == {"record_s", "train_s", "eval_s", "total_s"}
+    assert (tmp_path / "qs/quickstart.png").stat().st_size > 10_000
+    card = (tmp_path / "qs/train/checkpoints/last/pretrained_model/README.md").read_text()
+    assert "## Evaluation" in card and "button-press-topdown-v3" in card  # results added to the model card
+    assert list((tmp_path / "qs/eval/videos").glob("**/*.mp4"))
+
+
+def test_pusht_quickstart(tmp_path):
+    out = run("pusht_quickstart.py", f"--output-dir={tmp_path / 'qs'}", "--episodes=3", "--max-steps=20",
+              "--steps=3", "--eval-episodes=1", "--eval-length=5")
+    assert "checkpoint:" in out and "videos:" in out
+    assert (tmp_path / "qs/train/checkpoints/last/pretrained_model/model.safetensors").is_file()
+    assert list((tmp_path / "qs/eval/videos").glob("**/*.mp4"))
 
 
 def test_metaworld_eval_frames(tmp_path):

@@ -1,5 +1,6 @@
 """Odd inputs give correct behaviour or a clear error naming the key/shape/file, never a silent wrong action."""
 
+import gc
 import json
 import re
 import resource
@@ -119,20 +120,33 @@ def test_short_history_is_padded_as_the_dataset_does(policy):
     torch.testing.assert_close(policy.forward(batch)[0], policy.forward(full)[0])
 
 
-def test_memory_stays_flat_over_10000_steps():
+def live_tensors() -> int:
+    gc.collect()
+    return sum(issubclass(type(o), torch.Tensor) for o in gc.get_objects())  # type(): no lazy attribute access
+
+
+def current_rss_bytes() -> int:
+    return int(Path("/proc/self/statm").read_text().split()[1]) * resource.getpagesize()
+
+
+def test_memory_stays_flat_over_a_long_rollout():
+    # No growing history: after a warm-up, 1,000 more steps leave exactly as many live tensors (any
+    # tensor kept per step, however small, is counted) and the resident set within 8 MB (a leak outside
+    # Python objects of >= 8 KB a step shows).
     config = tiny_config(image_shape=(3, 32, 32), image_size=(32, 32), num_layers=1, dim_model=32, head_dim=16)
     policy = RT1Policy(config).eval()
     frame = obs(torch.rand(1, 3, 32, 32))
     policy.reset()
     with torch.inference_mode():
-        for _ in range(500):
+        for _ in range(200):
             policy.select_action(frame)
-        start_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        tensors, rss = live_tensors(), current_rss_bytes()
         shape = policy._frame_tokens.shape
-        for _ in range(9500):
+        for _ in range(1000):
             policy.select_action(frame)
+        assert live_tensors() == tensors
+        assert current_rss_bytes() - rss < 8 * 2**20
     assert policy._frame_tokens.shape == shape == (1, 6, 4, 32)
-    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - start_rss < 20 * 1024  # < 20 MB growth
 
 
 # ---- checkpoints -----------------------------------------------------------------------------

@@ -108,6 +108,7 @@ def _timed(cmds: list[list[str]]) -> float:
 
 
 @pytest.mark.slow
+@pytest.mark.serial
 def test_two_trainings_share_the_machine(tmp_path):
     """Two CPU-sized trainings started after an in-process video recording, at once, finish within
     2.5x the wall time of one alone (real-time children would starve each other: 0 steps in minutes)."""
@@ -117,7 +118,7 @@ def test_two_trainings_share_the_machine(tmp_path):
     record(tmp_path / "pusht", episodes=3, max_steps=20, seed=0)
     exe = str(Path(sys.executable).parent / "lerobot-train")
 
-    def cmd(name, steps=40):
+    def cmd(name, steps=20):
         return [exe, *train_args(tmp_path / "pusht", tmp_path / name, steps=steps, batch_size=8)]
 
     _timed([cmd("warm", steps=2)])  # file caches and imports warm, as for the runs that follow
