@@ -58,6 +58,32 @@ def test_resume_continues_the_run(trained):
     steps = re.findall(r"step:(\d+) smpl", log)
     assert steps == ["3", "4", "5"], steps  # continues at step 3, not from scratch
     assert (run / "checkpoints/000005/pretrained_model/model.safetensors").is_file()
+    # With random layers (dropout, stochastic depth, random shift) the resumed masks differ (LeRobot
+    # recreates the DataLoader iterator on resume, which draws one more number from the restored RNG),
+    # so steps 3-4 only track the uninterrupted run (exactly equal without them: the test below).
+    assert losses(log)[:2] == pytest.approx(losses(trained[1])[2:], abs=0.1)
+
+
+def resume_from_step_2(run: Path) -> str:
+    shutil.rmtree(run / "checkpoints/000004")
+    (run / "checkpoints/last").unlink()
+    (run / "checkpoints/last").symlink_to("000002")
+    config = run / "checkpoints/000002/pretrained_model/train_config.json"
+    return lerobot_cli("lerobot-train", f"--config_path={config}", "--resume=true")
+
+
+def test_same_seed_same_losses_and_resume_matches_uninterrupted(trained):
+    root, log = trained
+    again = lerobot_cli("lerobot-train", *train_args(root / "ds", root / "same_seed", steps=4, save_freq=2))
+    assert len(losses(log)) == 4 and losses(again) == losses(log)
+    # Without random layers the resumed steps 3-4 are exactly the uninterrupted run's: weights, optimizer
+    # state and data order are restored.
+    no_noise = ["--policy.dropout=0", "--policy.backbone_stochastic_depth=0", "--policy.random_shift=[0,0]"]
+    exact = losses(lerobot_cli("lerobot-train", *train_args(root / "ds", root / "exact", steps=4, save_freq=2),
+                               *no_noise))
+    resumed = resume_from_step_2(root / "exact")
+    assert re.findall(r"step:(\d+) smpl", resumed) == ["3", "4"]
+    assert losses(resumed) == exact[2:]
 
 
 def test_finetune_from_policy_path(trained):
@@ -172,6 +198,24 @@ def test_aloha_eval(tmp_path):
 # MetaWorld (language tasks): record, train, lerobot-eval in tests/test_examples.py::test_metaworld_multitask_smoke.
 
 
+def descendants(pid: int) -> list[int]:
+    """Every process started, directly or not, by ``pid`` (from /proc; they may sit in other sessions)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = [], [pid]
+    while todo:
+        kids = children.get(todo.pop(), [])
+        found += kids
+        todo += kids
+    return found
+
+
+@pytest.mark.serial  # two ranks plus another test's load on two cores have stalled a step for minutes
 def test_ddp_two_processes(trained, tmp_path):
     """LeRobot's multi-process path (Accelerate over torch.distributed DDP), as two CPU processes with gloo.
 
@@ -188,14 +232,17 @@ def test_ddp_two_processes(trained, tmp_path):
     torchrun = Path(sys.executable).parent / "torchrun"
     args = train_args(root / "ds", tmp_path / "ddp", steps=2, batch_size=2)
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
-    # its own session, so that a hang is ended with both ranks (not only torchrun) and nothing keeps running
     proc = scheduling.popen([str(torchrun), "--standalone", "--nproc_per_node=2", "-m", "lerobot.scripts.lerobot_train",
-                             *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
-                            start_new_session=True)
+                             *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     try:
         out, _ = proc.communicate(timeout=600)
     except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
+        # torchrun starts each rank in a session of its own: end the ranks too, not only torchrun
+        for pid in [*descendants(proc.pid), proc.pid]:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
         out, _ = proc.communicate()
         raise AssertionError(f"torchrun did not finish in 600 s:\n{out[-5000:]}") from None
     assert proc.returncode == 0, out[-5000:]

@@ -22,14 +22,14 @@ def run(script: str, *args: str, timeout: int = 900) -> str:
 
 
 MW_SMOKE = ["--tasks", "reach-v3", "--episodes=2", "--size=64", "--steps=2", "--batch-size=2", "--eval-episodes=1",
-            "--eval-max-steps=4", "--crop", "80", "100", "320", "320"]
+            "--eval-max-steps=4", "--act-check=reach-v3", "--crop", "80", "100", "320", "320"]
 
 
 def test_metaworld_multitask_smoke(tmp_path):
     # every stage of the MT10 study but data scaling (record, train RT-1 / ACT / Diffusion, evaluate each
     # setting, the checks), CI-sized; then a second run reuses every stage instead of redoing it
     args = [f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", *MW_SMOKE, "--swap", "reach-v3:push-v3",
-            "--seen", "reach-v3", "--act-check=reach-v3", "--scaling-demos"]
+            "--seen", "reach-v3", "--scaling-demos"]
     run("metaworld_multitask.py", *args)
     results = json.loads((tmp_path / "res/results.json").read_text())
     assert results["recording"]["tasks"]["reach-v3"]["episodes"] == 2
@@ -197,25 +197,24 @@ def test_record_metaworld_extend(tmp_path):
     assert new["tasks"]["reach-v3"]["seeds"] == old["tasks"]["reach-v3"]["seeds"] + [1]
     assert new["tasks"]["drawer-close-v3"] == old["tasks"]["drawer-close-v3"]
     assert new["extends"]["episodes"] == {"reach-v3": 1, "drawer-close-v3": 1} and new["wall_s"] > old["wall_s"]
-    script = f"""
-import numpy as np
-from lerobot.datasets.lerobot_dataset import LeRobotDataset
-old, new = (LeRobotDataset(f"local/{{n}}", root={str(tmp_path)!r} + "/" + n) for n in ("old", "new"))
-assert new.meta.total_episodes == 3 and old.meta.total_episodes == 2, (new.meta.total_episodes, old.meta.total_episodes)
-assert new.meta.total_frames == {new["frames"]} and old.num_frames == {old["frames"]}
-for i in range(old.num_frames):
-    a, b = old[i], new[i]
-    assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in ("observation.image", "action")), i
-assert new[new.num_frames - 1]["task"] == "Reach a goal position"
-print("extend ok")
-"""
-    proc = scheduling.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0 and "extend ok" in proc.stdout, proc.stdout + proc.stderr
-    with pytest.raises(AssertionError, match="cannot be extended"):  # other settings than the source's
-        run("record_metaworld_demos.py", f"--root={tmp_path / 'bad'}", "--episodes=1", "--size=48",
-            f"--extend={tmp_path / 'old'}", "--tasks", "reach-v3", "drawer-close-v3", "--max-steps=150")
-    with pytest.raises(AssertionError, match="names a task that is not recorded"):
-        run("record_metaworld_demos.py", f"--root={tmp_path / 'bad2'}", "--task-episodes", "push-v3=3", *common)
+    import numpy as np
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    old_ds, new_ds = (LeRobotDataset(f"local/{n}", root=tmp_path / n) for n in ("old", "new"))
+    assert (new_ds.meta.total_episodes, old_ds.meta.total_episodes) == (3, 2)
+    assert new_ds.meta.total_frames == new["frames"] and old_ds.num_frames == old["frames"]
+    for i in range(old_ds.num_frames):
+        a, b = old_ds[i], new_ds[i]
+        assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in ("observation.image", "action")), i
+    assert new_ds[new_ds.num_frames - 1]["task"] == "Reach a goal position"
+    sys.path.insert(0, str(EXAMPLES))
+    from record_metaworld_demos import episode_counts, record
+
+    with pytest.raises(ValueError, match="cannot be extended"):  # other settings than the source's
+        record(tmp_path / "bad", ["reach-v3", "drawer-close-v3"], 1, 48, max_steps=150, seed=0, extend=tmp_path / "old")
+    assert not (tmp_path / "bad").exists()
+    with pytest.raises(ValueError, match="names a task that is not recorded"):
+        episode_counts(["reach-v3", "drawer-close-v3"], 1, ["push-v3=3"])
 
 
 def test_rt1_data_contract_and_load_pretrained(tmp_path):

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import lerobot_cli, make_dataset, tiny_config, train_args
+from helpers import tiny_config
 
 from lerobot_rt1 import RT1Policy
 from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION
@@ -223,34 +223,4 @@ def test_no_pickle_loading_in_the_package():
     assert "torch.load(" not in source and "pickle" not in source
 
 
-# ---- determinism -----------------------------------------------------------------------------
-
-def losses(log: str) -> list[float]:
-    return [float(x) for x in re.findall(r"step:\S+ .*?loss:([0-9.]+)", log)]
-
-
-def resume_from_step_2(run: Path) -> str:
-    shutil.rmtree(run / "checkpoints/000004")
-    (run / "checkpoints/last").unlink()
-    (run / "checkpoints/last").symlink_to("000002")
-    config = run / "checkpoints/000002/pretrained_model/train_config.json"
-    return lerobot_cli("lerobot-train", f"--config_path={config}", "--resume=true")
-
-
-@pytest.mark.slow
-def test_same_seed_same_losses_and_resume_matches_uninterrupted(tmp_path):
-    make_dataset(tmp_path / "ds", n_episodes=2, episode_length=8)
-    first = losses(lerobot_cli("lerobot-train", *train_args(tmp_path / "ds", tmp_path / "a", steps=4, save_freq=2)))
-    second = losses(lerobot_cli("lerobot-train", *train_args(tmp_path / "ds", tmp_path / "b", steps=4, save_freq=2)))
-    assert len(first) == 4 and first == second
-    # Without random layers (dropout, stochastic depth, random shift) the resumed steps 3-4 are exactly
-    # the uninterrupted run's: weights, optimizer state and data order are restored.
-    no_noise = ["--policy.dropout=0", "--policy.backbone_stochastic_depth=0", "--policy.random_shift=[0,0]"]
-    exact = losses(lerobot_cli("lerobot-train", *train_args(tmp_path / "ds", tmp_path / "c", steps=4, save_freq=2),
-                               *no_noise))
-    log = resume_from_step_2(tmp_path / "c")
-    assert re.findall(r"step:(\d+) smpl", log) == ["3", "4"]
-    assert losses(log) == exact[2:]
-    # With them, the resumed masks differ (LeRobot recreates the DataLoader iterator on resume, which
-    # draws one more number from the restored RNG), so steps 3-4 only track the uninterrupted run.
-    assert losses(resume_from_step_2(tmp_path / "a")) == pytest.approx(first[2:], abs=0.1)
+# Determinism of lerobot-train (same seed, resume) is checked in tests/test_end_to_end.py.
