@@ -543,7 +543,11 @@ def scaling(args: argparse.Namespace, results: dict) -> None:
             shutil.rmtree(scaling_data)
         record(scaling_data, [task], max(args.scaling_demos), args.size, max_steps=args.record_max_steps, seed=0,
                crop=args.crop)
-    results["scaling"] = {"task": task, "steps": args.scaling_steps, "runs": {},
+    # points reported earlier stay reported (with their own episode count) until re-evaluated here
+    before = results.get("scaling") or {}
+    kept = before.get("runs", {}) if (before.get("task"), before.get("steps")) == (task, args.scaling_steps) else {}
+    results["scaling"] = {"task": task, "steps": args.scaling_steps,
+                          "runs": {n: r for n, r in kept.items() if int(n) in args.scaling_demos},
                           "recording": json.loads((scaling_data / "recording_summary.json").read_text())}
     for n in sorted(args.scaling_demos):
         out = args.out / f"scaling_{task}_runs" / f"demos_{n}"

@@ -123,6 +123,9 @@ def test_metaworld_scaling_stage_alone(tmp_path):
     assert (demos.parent / "eval_demos_1_from10001/eval_info.json").is_file()
     assert (f"1 demos {extended['success']:.0%} ({sum(extended['successes'])}/2)"
             in (tmp_path / "res/results.md").read_text())
+    # a point not (yet) evaluated on more seeds keeps its reported result instead of vanishing
+    run("metaworld_multitask.py", *alone_args, "--scaling-eval-episodes=3", "--policies", "act")
+    assert json.loads((tmp_path / "res/results.json").read_text())["scaling"]["runs"]["1"] == extended
 
 
 def test_quickstart_main_job(tmp_path):
