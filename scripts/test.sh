@@ -13,7 +13,7 @@ if [ $# -gt 0 ]; then
 fi
 # The whole suite: a pytest-xdist worker per core (at most 4), each process single-threaded (the
 # tests' CPU-sized models run as fast on one thread, while two 2-thread jobs on two cores slow each
-# other 5-10x); then the tests that time themselves against the whole machine, alone, with torch's
-# own thread count.
+# other 5-10x); then the `serial` tests (one times itself against the whole machine, one runs two
+# DDP ranks), alone, with torch's own thread count.
 OMP_NUM_THREADS=1 "${pytest[@]}" -n auto --maxprocesses=4 --dist worksteal -m "not serial" tests
 "${pytest[@]}" -m serial tests
