@@ -198,23 +198,6 @@ def test_aloha_eval(tmp_path):
 # MetaWorld (language tasks): record, train, lerobot-eval in tests/test_examples.py::test_metaworld_multitask_smoke.
 
 
-def descendants(pid: int) -> list[int]:
-    """Every process started, directly or not, by ``pid`` (from /proc; they may sit in other sessions)."""
-    children: dict[int, list[int]] = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
-    found, todo = [], [pid]
-    while todo:
-        kids = children.get(todo.pop(), [])
-        found += kids
-        todo += kids
-    return found
-
-
 @pytest.mark.serial  # two ranks plus another test's load on two cores have stalled a step for minutes
 def test_ddp_two_processes(trained, tmp_path):
     """LeRobot's multi-process path (Accelerate over torch.distributed DDP), as two CPU processes with gloo.
@@ -223,8 +206,9 @@ def test_ddp_two_processes(trained, tmp_path):
     accelerate 1.16, so the two ranks are started with torchrun, which Accelerate picks up.
     """
     import os
-    import signal
     import subprocess
+
+    import psutil  # an Accelerate dependency
 
     from lerobot_rt1 import scheduling
 
@@ -238,10 +222,10 @@ def test_ddp_two_processes(trained, tmp_path):
         out, _ = proc.communicate(timeout=600)
     except subprocess.TimeoutExpired:
         # torchrun starts each rank in a session of its own: end the ranks too, not only torchrun
-        for pid in [*descendants(proc.pid), proc.pid]:
+        for process in [*psutil.Process(proc.pid).children(recursive=True), psutil.Process(proc.pid)]:
             try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
+                process.kill()
+            except psutil.NoSuchProcess:
                 pass
         out, _ = proc.communicate()
         raise AssertionError(f"torchrun did not finish in 600 s:\n{out[-5000:]}") from None
