@@ -199,7 +199,7 @@ def test_aloha_eval(tmp_path):
 
 
 @pytest.mark.serial  # two ranks plus another test's load on two cores have stalled a step for minutes
-def test_ddp_two_processes(trained, tmp_path):
+def test_ddp_two_processes(tmp_path):
     """LeRobot's multi-process path (Accelerate over torch.distributed DDP), as two CPU processes with gloo.
 
     `accelerate launch --cpu --num_processes 2` starts a single process on a CPU-only machine with
@@ -212,9 +212,10 @@ def test_ddp_two_processes(trained, tmp_path):
 
     from lerobot_rt1 import scheduling
 
-    root, _ = trained
+    # its own dataset: the module's `trained` run would be rebuilt for this serial test alone
+    make_dataset(tmp_path / "ds", n_episodes=3, episode_length=8)
     torchrun = Path(sys.executable).parent / "torchrun"
-    args = train_args(root / "ds", tmp_path / "ddp", steps=2, batch_size=2)
+    args = train_args(tmp_path / "ds", tmp_path / "ddp", steps=2, batch_size=2)
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
     proc = scheduling.popen([str(torchrun), "--standalone", "--nproc_per_node=2", "-m", "lerobot.scripts.lerobot_train",
                              *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)

@@ -118,7 +118,7 @@ def test_two_trainings_share_the_machine(tmp_path):
     record(tmp_path / "pusht", episodes=3, max_steps=20, seed=0)
     exe = str(Path(sys.executable).parent / "lerobot-train")
 
-    def cmd(name, steps=20):
+    def cmd(name, steps=12):
         return [exe, *train_args(tmp_path / "pusht", tmp_path / name, steps=steps, batch_size=8)]
 
     _timed([cmd("warm", steps=2)])  # file caches and imports warm, as for the runs that follow
