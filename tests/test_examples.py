@@ -21,11 +21,22 @@ def run(script: str, *args: str, timeout: int = 900) -> str:
     return out
 
 
+def study_in_process(monkeypatch, capsys, *args: str) -> str:
+    """``metaworld_multitask.py`` run in this process (no ~15 s of imports); returns what it printed."""
+    sys.path.insert(0, str(EXAMPLES))
+    from metaworld_multitask import main
+
+    monkeypatch.setattr(sys, "argv", ["metaworld_multitask.py", *args])
+    capsys.readouterr()
+    main()
+    return capsys.readouterr().out
+
+
 MW_SMOKE = ["--tasks", "reach-v3", "--episodes=2", "--size=64", "--steps=2", "--batch-size=2", "--eval-episodes=1",
             "--eval-max-steps=4", "--act-check=reach-v3", "--crop", "80", "100", "320", "320"]
 
 
-def test_metaworld_multitask_smoke(tmp_path):
+def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     # every stage of the MT10 study but data scaling (record, train RT-1 / ACT / Diffusion, evaluate each
     # setting, the checks), CI-sized; then a second run reuses every stage instead of redoing it
     args = [f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", *MW_SMOKE, "--swap", "reach-v3:push-v3",
@@ -59,13 +70,13 @@ def test_metaworld_multitask_smoke(tmp_path):
     assert "| reach-v3 | Reach a goal position |" in table and "ACT (ensemble)" in table and "Diffusion (n2)" in table
     assert "capped at 4 steps" in table
     assert (tmp_path / "res/results.png").stat().st_size > 10_000
-    again = run("metaworld_multitask.py", *args)
-    assert "lerobot-train" not in again and "metaworld_eval.py" not in again  # all cached
-    only_rt1 = run("metaworld_multitask.py", *args, "--policies", "rt1")  # reports the others' cached runs
-    assert "lerobot-train" not in only_rt1 and "metaworld_eval.py" not in only_rt1
+    again = study_in_process(monkeypatch, capsys, *args)
+    assert "$ " not in again  # all cached: no command line started
+    only_rt1 = study_in_process(monkeypatch, capsys, *args, "--policies", "rt1")  # reports the others' cached runs
+    assert "$ " not in only_rt1
     assert json.loads((tmp_path / "res/results.json").read_text()) == results
-    with pytest.raises(AssertionError, match="choose another --out"):  # never a recording of other counts
-        run("metaworld_multitask.py", *args, "--task-episodes", "reach-v3=3")
+    with pytest.raises(SystemExit, match="choose another --out"):  # never a recording of other counts
+        study_in_process(monkeypatch, capsys, *args, "--task-episodes", "reach-v3=3")
     # a larger recording for a new run starts from this one and records only the third demonstration
     run("metaworld_multitask.py", *MW_SMOKE, f"--out={tmp_path / 'mw3'}", f"--results={tmp_path / 'res3'}",
         "--task-episodes", "reach-v3=3", f"--extend-recording={tmp_path / 'mw/dataset'}", "--until=record")
@@ -74,7 +85,7 @@ def test_metaworld_multitask_smoke(tmp_path):
     assert recording["tasks"]["reach-v3"]["seeds"][:2] == results["recording"]["tasks"]["reach-v3"]["seeds"]
 
 
-def test_metaworld_scaling_stage_alone(tmp_path):
+def test_metaworld_scaling_stage_alone(tmp_path, monkeypatch, capsys):
     # the data-scaling stage on its own (`--scaling-only`, no MT10 recording) adds to a study's results;
     # a stopped training resumes at its checkpoint; more evaluation episodes extend the finished ones
     sys.path.insert(0, str(EXAMPLES))
@@ -83,8 +94,8 @@ def test_metaworld_scaling_stage_alone(tmp_path):
     alone_args = [*MW_SMOKE, "--scaling-demos", "1", "--scaling-steps=2", "--scaling-eval-episodes=1",
                   f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", "--scaling-only", "--save-every=1",
                   "--rt1-amp=off"]
-    with pytest.raises(AssertionError, match="does not exist: run the study first"):
-        run("metaworld_multitask.py", *alone_args)
+    with pytest.raises(SystemExit, match="does not exist: run the study first"):
+        study_in_process(monkeypatch, capsys, *alone_args)
     study = {"tasks": ["reach-v3"], "instructions": {"reach-v3": "Reach a goal position"}, "steps": 2,
              "batch_size": 2, "seed": 1000, "size": 64, "crop": None,
              "eval": {"episodes": 1, "max_steps": 4, "first_seed": 10_000},
@@ -124,7 +135,8 @@ def test_metaworld_scaling_stage_alone(tmp_path):
     assert (f"1 demos {extended['success']:.0%} ({sum(extended['successes'])}/2)"
             in (tmp_path / "res/results.md").read_text())
     # a point not (yet) evaluated on more seeds keeps its reported result instead of vanishing
-    run("metaworld_multitask.py", *alone_args, "--scaling-eval-episodes=3", "--policies", "act")
+    kept = study_in_process(monkeypatch, capsys, *alone_args, "--scaling-eval-episodes=3", "--policies", "act")
+    assert "$ " not in kept
     assert json.loads((tmp_path / "res/results.json").read_text())["scaling"]["runs"]["1"] == extended
 
 
