@@ -6,7 +6,8 @@ ACT and Diffusion Policy trained on the same demonstrations.
 Stages, each cached under `--out`, so that running the same command again continues where a stopped
 run stopped; the results are rewritten after every finished training or evaluation from what exists,
 so each stage can be committed as it lands (`--until STAGE` stops after a stage; `--policies` runs some
-policies and still reports what the others' finished runs hold):
+policies and still reports what the others' finished runs hold, or, where their runs are not under
+`--out`, what `--results` already reports of the same study):
 
 1. `record`: scripted-expert demonstrations of every task (`record_metaworld_demos.py`; `--episodes`
    each, `--task-episodes TASK=N` for exceptions; `--extend-recording OLD` copies the finished
@@ -362,6 +363,41 @@ def write_results(results: dict, results_dir: Path) -> None:
     plt.close(fig)
 
 
+def previous_results(results_dir: Path, results: dict) -> dict:
+    """The ``results.json`` already in ``results_dir`` if it reports this same study (tasks, recording
+    seeds, steps, batch size, seed, frames, evaluation protocol), else {}. What it reports and this run
+    can neither read from its cache under ``--out`` nor run (a policy left out of ``--policies``, on a
+    machine without the earlier outputs) stays reported instead of vanishing from the committed files."""
+    path = results_dir / "results.json"
+    if not path.exists():
+        return {}
+    previous = json.loads(path.read_text())
+
+    def identity(r: dict) -> tuple:
+        seeds = {t: v.get("seeds") for t, v in r.get("recording", {}).get("tasks", {}).items()}
+        return (*(r.get(k) for k in ("tasks", "steps", "batch_size", "seed", "size", "crop", "eval")), seeds)
+
+    return previous if identity(previous) == identity(results) else {}
+
+
+def keep_reported(results: dict, previous: dict, args: argparse.Namespace) -> None:
+    """Copy into ``results`` what ``previous`` reports of the policies this run neither runs nor finds
+    finished under ``--out`` (their columns, walls and checks) and its scaling points."""
+    for name, entry in previous.get("policies", {}).items():
+        if name in args.policies or trained_steps(args.out / name) == args.steps:
+            continue
+        results["policies"][name] = entry
+        walls = previous.get("wall_s", {})
+        if name in walls.get("train", {}):
+            results["wall_s"]["train"][name] = walls["train"][name]
+        results["wall_s"]["eval"].update({k: v for k, v in walls.get("eval", {}).items()
+                                          if k.split("/")[0] == name})
+        owned = {"rt1": ("language_swap", "seen_vs_unseen"), "act": ("act_full_frames",)}.get(name, ())
+        results.update({key: previous[key] for key in owned if key in previous})
+    if "scaling" in previous:
+        results["scaling"] = previous["scaling"]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=REPO / "outputs/metaworld_mt10", help="datasets, runs, evaluations")
@@ -450,6 +486,7 @@ def main() -> None:
                "eval": {"episodes": args.eval_episodes, "max_steps": args.eval_max_steps, "first_seed": EVAL_SEED},
                "recording": recording, "policies": {},
                "wall_s": {"record": recording["wall_s"], "train": {}, "eval": {}}}
+    keep_reported(results, previous_results(args.results, results), args)
     write_results(results, args.results)
     if args.until == "record":
         return
@@ -492,7 +529,8 @@ def main() -> None:
     if args.until == "eval":
         return
 
-    if "rt1" in results["policies"]:
+    rt1_here = "rt1" in args.policies or trained_steps(args.out / "rt1") == args.steps
+    if "rt1" in results["policies"] and rt1_here:  # (else the checks stay as reported earlier)
         run_rt1 = "rt1" in args.policies
         results["language_swap"], results["seen_vs_unseen"] = [], []
         unseen = list(range(EVAL_SEED, EVAL_SEED + args.eval_episodes))
@@ -515,7 +553,8 @@ def main() -> None:
             if seen and new:
                 results["seen_vs_unseen"].append({"task": task, "seen": seen, "unseen": new})
                 write_results(results, args.results)
-    if "act" in results["policies"] and args.act_check:
+    act_here = "act" in args.policies or trained_steps(args.out / "act") == args.steps
+    if "act" in results["policies"] and act_here and args.act_check:
         # the three-task round's ACT hovered beside the button: plain lerobot-eval fed it MetaWorld's 480x480
         # frames after training on 96x96 ones (LeRobot's ACT does not resize). The same model both ways:
         run = args.out / "eval" / f"act_chunk_{args.steps}_480px" / args.act_check

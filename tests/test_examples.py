@@ -75,6 +75,14 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     only_rt1 = study_in_process(monkeypatch, capsys, *args, "--policies", "rt1")  # reports the others' cached runs
     assert "$ " not in only_rt1
     assert json.loads((tmp_path / "res/results.json").read_text()) == results
+    # without the earlier outputs (another machine), the policies left out keep their reported columns and checks
+    for gone in ("rt1", "act", "checks_2", *(f"eval/{p.name}" for p in (tmp_path / "mw/eval").glob("[ra]*"))):
+        shutil.rmtree(tmp_path / "mw" / gone)
+    assert "$ " not in study_in_process(monkeypatch, capsys, *args, "--policies", "diffusion")
+    assert json.loads((tmp_path / "res/results.json").read_text()) == results
+    from metaworld_multitask import previous_results
+
+    assert previous_results(tmp_path / "res", {**results, "steps": 3}) == {}  # another study's are not kept
     with pytest.raises(SystemExit, match="choose another --out"):  # never a recording of other counts
         study_in_process(monkeypatch, capsys, *args, "--task-episodes", "reach-v3=3")
     # a larger recording for a new run starts from this one and records only the third demonstration
