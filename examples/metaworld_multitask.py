@@ -7,7 +7,7 @@ Stages, each cached under `--out`, so that running the same command again contin
 run stopped; the results are rewritten after every finished training or evaluation from what exists,
 so each stage can be committed as it lands (`--until STAGE` stops after a stage; `--policies` runs some
 policies and still reports what the others' finished runs hold, or, where their runs are not under
-`--out`, what `--results` already reports of the same study):
+`--out`, what `--results` already reports of the same study, until they run again):
 
 1. `record`: scripted-expert demonstrations of every task (`record_metaworld_demos.py`; `--episodes`
    each, `--task-episodes TASK=N` for exceptions; `--extend-recording OLD` copies the finished
@@ -366,8 +366,8 @@ def write_results(results: dict, results_dir: Path) -> None:
 def previous_results(results_dir: Path, results: dict) -> dict:
     """The ``results.json`` already in ``results_dir`` if it reports this same study (tasks, recording
     seeds, steps, batch size, seed, frames, evaluation protocol), else {}. What it reports and this run
-    can neither read from its cache under ``--out`` nor run (a policy left out of ``--policies``, on a
-    machine without the earlier outputs) stays reported instead of vanishing from the committed files."""
+    cannot read from its cache under ``--out`` (a machine without the earlier outputs) stays reported
+    instead of vanishing from the committed files."""
     path = results_dir / "results.json"
     if not path.exists():
         return {}
@@ -380,22 +380,15 @@ def previous_results(results_dir: Path, results: dict) -> dict:
     return previous if identity(previous) == identity(results) else {}
 
 
-def keep_reported(results: dict, previous: dict, args: argparse.Namespace) -> None:
-    """Copy into ``results`` what ``previous`` reports of the policies this run neither runs nor finds
-    finished under ``--out`` (their columns, walls and checks) and its scaling points."""
-    for name, entry in previous.get("policies", {}).items():
-        if name in args.policies or trained_steps(args.out / name) == args.steps:
-            continue
-        results["policies"][name] = entry
-        walls = previous.get("wall_s", {})
-        if name in walls.get("train", {}):
-            results["wall_s"]["train"][name] = walls["train"][name]
-        results["wall_s"]["eval"].update({k: v for k, v in walls.get("eval", {}).items()
-                                          if k.split("/")[0] == name})
-        owned = {"rt1": ("language_swap", "seen_vs_unseen"), "act": ("act_full_frames",)}.get(name, ())
-        results.update({key: previous[key] for key in owned if key in previous})
-    if "scaling" in previous:
-        results["scaling"] = previous["scaling"]
+def keep_reported(results: dict, previous: dict) -> None:
+    """Copy into ``results`` what ``previous`` reports: the policies' columns, walls and checks (each
+    replaced when this run trains the policy or finds its training finished under ``--out``) and the
+    scaling points (replaced when evaluated again)."""
+    results["policies"].update(previous.get("policies", {}))
+    for stage in ("train", "eval"):
+        results["wall_s"][stage].update(previous.get("wall_s", {}).get(stage, {}))
+    results.update({k: previous[k] for k in ("language_swap", "seen_vs_unseen", "act_full_frames", "scaling")
+                    if k in previous})
 
 
 def main() -> None:
@@ -486,7 +479,7 @@ def main() -> None:
                "eval": {"episodes": args.eval_episodes, "max_steps": args.eval_max_steps, "first_seed": EVAL_SEED},
                "recording": recording, "policies": {},
                "wall_s": {"record": recording["wall_s"], "train": {}, "eval": {}}}
-    keep_reported(results, previous_results(args.results, results), args)
+    keep_reported(results, previous_results(args.results, results))
     write_results(results, args.results)
     if args.until == "record":
         return

@@ -80,6 +80,8 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
         shutil.rmtree(tmp_path / "mw" / gone)
     assert "$ " not in study_in_process(monkeypatch, capsys, *args, "--policies", "diffusion")
     assert json.loads((tmp_path / "res/results.json").read_text()) == results
+    study_in_process(monkeypatch, capsys, *args, "--until=record")  # every policy asked for, none run yet
+    assert json.loads((tmp_path / "res/results.json").read_text()) == results
     from metaworld_multitask import previous_results
 
     assert previous_results(tmp_path / "res", {**results, "steps": 3}) == {}  # another study's are not kept
