@@ -304,7 +304,7 @@ def write_results(results: dict, results_dir: Path) -> None:
                           "cm across it.")
     full = results.get("act_full_frames")
     if full:
-        resized = results["policies"]["act"]["eval"]["chunk"].get(full["task"])
+        resized = results["policies"].get("act", {}).get("eval", {}).get("chunk", {}).get(full["task"])
         against = ""
         if resized:
             against = f", against {resized['success']:.0%} with the {size}x{size} frames it was trained on"
