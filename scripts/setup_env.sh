@@ -23,9 +23,20 @@ fi
 # one the last install used.
 stamp=.venv/.installed-pyproject.sha256
 if [ "$(cat "$stamp" 2>/dev/null)" != "$(sha256sum pyproject.toml)" ]; then
-  .venv/bin/python -m pip install --quiet --upgrade pip
+  # torch's CUDA build and its CUDA libraries fill ~6.5 GB of .venv, and pip's wheel cache would keep
+  # another ~3 GB copy of them: on a short disk, install without the cache, and say when even that
+  # will not fit (pip's own "No space left on device" does not say what needed the room).
+  free_gb=$(df -Pk . "${TMPDIR:-/tmp}" | awk 'NR > 1 { gb = int($4 / 1048576); if (min == "" || gb < min) min = gb } END { print min }')
+  pip_flags=(--quiet)
+  if [ "$free_gb" -lt 16 ]; then
+    pip_flags+=(--no-cache-dir)
+  fi
+  if [ "$free_gb" -lt 8 ]; then
+    echo "Warning: ${free_gb} GB free on the disk of $(pwd) or ${TMPDIR:-/tmp}; installing torch and lerobot into .venv needs ~8 GB" >&2
+  fi
+  .venv/bin/python -m pip install "${pip_flags[@]}" --upgrade pip
   echo "Installing lerobot_policy_rt1 and its dependencies into .venv (first run downloads torch, a few minutes)"
-  .venv/bin/python -m pip install --quiet -e ".[test]"
+  .venv/bin/python -m pip install "${pip_flags[@]}" -e ".[test]"
   sha256sum pyproject.toml > "$stamp"
 fi
 .venv/bin/python -c "import lerobot, torch, lerobot_rt1; print(f'lerobot {lerobot.__version__}, torch {torch.__version__}: ready')"
