@@ -11,7 +11,8 @@ policies and still reports what the others' finished runs hold, or, where their 
 
 1. `record`: scripted-expert demonstrations of every task (`record_metaworld_demos.py`; `--episodes`
    each, `--task-episodes TASK=N` for exceptions; `--extend-recording OLD` copies the finished
-   recording OLD and records only the demonstrations it lacks);
+   recording OLD and records only the demonstrations it lacks; a stopped recording continues from its
+   last snapshot, taken every 10 demonstrations);
 2. `train`: each policy on all tasks together (same steps, batch size and seed);
 3. `eval`: each policy, in each of its evaluation settings, per task, with `lerobot-eval`'s loop
    (`metaworld_eval.py`: the frames the policy was trained on, episodes capped at `--eval-max-steps`
@@ -466,7 +467,7 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     dataset = args.out / "dataset"
     if not (dataset / "recording_summary.json").exists():
-        if dataset.exists():  # a recording that stopped half-way
+        if dataset.exists():  # a recording that stopped: `record` continues from its last snapshot, if any
             shutil.rmtree(dataset)
         record(dataset, tasks, counts, args.size, max_steps=args.record_max_steps, seed=0, crop=args.crop,
                extend=args.extend_recording)

@@ -62,38 +62,82 @@ def episode_counts(tasks: list[str], default: int, overrides: list[str] | None =
     return counts
 
 
-def _extend(root: Path, source: Path, tasks: list[str], size: int, max_steps: int, seed: int,
-            crop: tuple[int, int, int, int] | None) -> tuple[LeRobotDataset, dict]:
-    """Copy the finished recording ``source`` to ``root`` and open it for more episodes (its summary too)."""
+def _open_copy(root: Path, source: Path, tasks: list[str], size: int, max_steps: int, seed: int,
+               crop: tuple[int, int, int, int] | None) -> tuple[LeRobotDataset, dict]:
+    """Copy the recording ``source`` (finished, or a snapshot of an unfinished one) to ``root`` and open it
+    for more episodes; returns it with ``source``'s summary."""
     summary_file = source / "recording_summary.json"
     if not summary_file.is_file():
         raise FileNotFoundError(f"{summary_file} not found: --extend needs a finished recording")
     summary = json.loads(summary_file.read_text())
     theirs = (list(summary["tasks"]), summary["size"], summary.get("crop"), summary["max_steps"], summary["seed"])
-    ours = (tasks, size, list(crop) if crop else None, max_steps, seed)
+    ours = (tasks[:len(summary["tasks"])], size, list(crop) if crop else None, max_steps, seed)
     if theirs != ours:
         raise ValueError(f"{source} was recorded with (tasks, size, crop, max_steps, seed) = {theirs}, "
-                         f"not {ours}: it cannot be extended with these settings")
+                         f"not {ours}: it cannot be extended or continued with these settings")
     shutil.copytree(source, root)
     (root / "recording_summary.json").unlink()  # written again once the recording is finished
-    summary["extends"] = {"source": str(source), "episodes": {t: v["episodes"] for t, v in summary["tasks"].items()},
-                          "wall_s": summary["wall_s"]}
     return LeRobotDataset.resume(repo_id=f"local/{root.name}", root=root), summary
 
 
+def snapshot_dir(root: Path) -> Path:
+    """Where the recording into ``root`` keeps its last snapshot until it is finished."""
+    return root.with_name(root.name + ".partial")
+
+
+def _last_snapshot(root: Path) -> Path | None:
+    """The newest complete snapshot of an unfinished recording into ``root`` (its summary is written last)."""
+    snapshot = snapshot_dir(root)
+    for candidate in (snapshot, snapshot.with_name(snapshot.name + ".new")):
+        if (candidate / "recording_summary.json").is_file():
+            return candidate
+    return None
+
+
+def _take_snapshot(dataset: LeRobotDataset, root: Path, summary: dict) -> LeRobotDataset:
+    """Finalize ``dataset`` (its files complete and readable), copy it beside ``root`` with ``summary``,
+    then reopen it for more episodes (they go to new files, so the copy stays what it was)."""
+    with preserve_scheduling():
+        dataset.finalize()
+    snapshot = snapshot_dir(root)
+    new = snapshot.with_name(snapshot.name + ".new")
+    shutil.rmtree(new, ignore_errors=True)
+    shutil.copytree(root, new)
+    (new / "recording_summary.json").write_text(json.dumps({**summary, "frames": dataset.meta.total_frames}))
+    shutil.rmtree(snapshot, ignore_errors=True)
+    new.rename(snapshot)
+    return LeRobotDataset.resume(repo_id=f"local/{root.name}", root=root)
+
+
 def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: int, max_steps: int, seed: int,
-           verbose: bool = True, crop: tuple[int, int, int, int] | None = None, extend: Path | None = None) -> dict:
+           verbose: bool = True, crop: tuple[int, int, int, int] | None = None, extend: Path | None = None,
+           snapshot_every: int = 10) -> dict:
     """Record ``episodes`` successful expert episodes of each task (an int, or {task: n}) into ``root``.
 
     Attempt ``a`` of the ``i``-th task uses seed ``seed + 1000 * i + a``. ``extend``: start from a copy of
     that finished recording (same tasks, size, crop, cap and seed) and only record the episodes it lacks,
     continuing each task's attempts where it stopped, so its demonstrations are kept and none repeats.
+
+    Every ``snapshot_every`` kept episodes and at the end of each task, the recording so far is copied to
+    ``snapshot_dir(root)``; a recording that stopped (``root`` without ``recording_summary.json``) is
+    continued from its last snapshot by the same call, with the same episodes and seeds as if it had
+    not stopped. The snapshot is removed once ``root`` is finished.
     """
     counts = episodes if isinstance(episodes, dict) else dict.fromkeys(tasks, episodes)
     if sorted(counts) != sorted(tasks):
         raise ValueError(f"episode counts are for {sorted(counts)}, the tasks are {sorted(tasks)}")
+    if snapshot_every < 1:
+        raise ValueError(f"snapshot_every must be >= 1, not {snapshot_every}")
     start = time.time()
-    if extend is None:
+    snapshot = _last_snapshot(root)
+    if snapshot is not None:  # an interrupted recording: what it wrote after its last snapshot is dropped
+        shutil.rmtree(root, ignore_errors=True)
+        dataset, summary = _open_copy(root, snapshot, tasks, size, max_steps, seed, crop)
+        summary["resumed"] = summary.get("resumed", 0) + 1
+        if verbose:
+            print(f"Continuing the recording from {snapshot}: "
+                  f"{ {t: v['episodes'] for t, v in summary['tasks'].items()} }")
+    elif extend is None:
         features = {
             "observation.image": {"dtype": "image", "shape": (size, size, 3),
                                   "names": ["height", "width", "channels"]},
@@ -103,19 +147,38 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
         dataset = LeRobotDataset.create(repo_id=f"local/{root.name}", fps=FPS, features=features, root=root,
                                         use_videos=False)
         summary = {"tasks": {}, "seed": seed, "size": size, "crop": list(crop) if crop else None,
-                   "max_steps": max_steps}
+                   "max_steps": max_steps, "wall_s": 0.0}
     else:
-        dataset, summary = _extend(root, Path(extend), tasks, size, max_steps, seed, crop)
+        dataset, summary = _open_copy(root, Path(extend), tasks, size, max_steps, seed, crop)
+        if len(summary["tasks"]) != len(tasks):
+            raise ValueError(f"{extend} holds the tasks {list(summary['tasks'])}, not {tasks}: --extend needs a "
+                             "finished recording of the same tasks")
+        summary["extends"] = {"source": str(extend), "wall_s": summary["wall_s"],
+                              "episodes": {t: v["episodes"] for t, v in summary["tasks"].items()}}
+    earlier_wall = summary["wall_s"]  # of the recording extended, or of this one before it stopped
+
+    def wall() -> float:
+        return round(earlier_wall + time.time() - start, 1)
+
     for task_index, task in enumerate(tasks):
         before = summary["tasks"].get(task, {"episodes": 0, "expert_failures_skipped": 0, "mean_length": 0.0,
                                             "seeds": [], "skipped_seeds": []})
         if counts[task] < before["episodes"]:
-            raise ValueError(f"{extend} already holds {before['episodes']} episodes of {task}, more than the "
+            source = extend if snapshot is None else snapshot
+            raise ValueError(f"{source} already holds {before['episodes']} episodes of {task}, more than the "
                              f"{counts[task]} asked for")
+        if task in summary["tasks"] and before["episodes"] == counts[task]:
+            continue  # complete in the recording extended or continued
         kept, skipped = before["episodes"], before["expert_failures_skipped"]
         seeds, skipped_seeds = list(before["seeds"]), list(before["skipped_seeds"])
         lengths = [before["mean_length"]] * kept  # only their mean is kept
         attempt = len(seeds) + len(skipped_seeds)  # every earlier attempt was kept or skipped
+
+        def progress() -> dict:
+            return {"description": TASK_DESCRIPTIONS[task], "episodes": kept, "expert_failures_skipped": skipped,
+                    "mean_length": float(np.mean(lengths)) if lengths else 0.0, "seeds": seeds,
+                    "skipped_seeds": skipped_seeds}
+
         env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
         bar = tqdm(total=counts[task], initial=kept, desc=f"Recording {task}", unit="episode")
         while kept < counts[task]:
@@ -151,16 +214,19 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
             lengths.append(len(frames))
             seeds.append(episode_seed)
             bar.update(1)
+            if kept % snapshot_every == 0 or kept == counts[task]:
+                summary["tasks"][task] = progress()
+                dataset = _take_snapshot(dataset, root, {**summary, "wall_s": wall()})
         bar.close()
         env.close()
-        summary["tasks"][task] = {"description": TASK_DESCRIPTIONS[task], "episodes": kept,
-                                  "expert_failures_skipped": skipped, "mean_length": float(np.mean(lengths)),
-                                  "seeds": seeds, "skipped_seeds": skipped_seeds}
+        summary["tasks"][task] = progress()
     with preserve_scheduling():
         dataset.finalize()
     summary["frames"] = dataset.meta.total_frames
-    summary["wall_s"] = round(time.time() - start + summary.get("extends", {}).get("wall_s", 0), 1)
+    summary["wall_s"] = wall()
     (root / "recording_summary.json").write_text(json.dumps(summary, indent=2))
+    for leftover in (snapshot_dir(root), snapshot_dir(root).with_name(snapshot_dir(root).name + ".new")):
+        shutil.rmtree(leftover, ignore_errors=True)
     if verbose:
         print(json.dumps(summary, indent=2))
     return summary
@@ -168,7 +234,8 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--root", type=Path, required=True, help="dataset folder (must not exist)")
+    parser.add_argument("--root", type=Path, required=True,
+                        help="dataset folder (must not exist, unless a recording into it stopped: it continues)")
     parser.add_argument("--tasks", nargs="+", default=["reach-v3", "button-press-topdown-v3", "drawer-close-v3"])
     parser.add_argument("--episodes", type=int, default=20, help="successful episodes per task")
     parser.add_argument("--task-episodes", nargs="*", metavar="TASK=N", help="per-task exceptions to --episodes")

@@ -212,34 +212,62 @@ print("patch ok")
     assert proc.returncode == 0 and "patch ok" in proc.stdout, proc.stdout + proc.stderr
 
 
-def test_record_metaworld_extend(tmp_path):
-    # a recording topped up from a copy of an older one keeps its demonstrations and continues its seeds
-    common = ["--tasks", "reach-v3", "drawer-close-v3", "--size=32", "--max-steps=150"]
-    run("record_metaworld_demos.py", f"--root={tmp_path / 'old'}", "--episodes=1", *common)
-    run("record_metaworld_demos.py", f"--root={tmp_path / 'new'}", "--episodes=1", "--task-episodes", "reach-v3=2",
-        f"--extend={tmp_path / 'old'}", *common)
-    old, new = (json.loads((tmp_path / f"{n}/recording_summary.json").read_text()) for n in ("old", "new"))
-    assert new["tasks"]["reach-v3"]["seeds"] == old["tasks"]["reach-v3"]["seeds"] + [1]
-    assert new["tasks"]["drawer-close-v3"] == old["tasks"]["drawer-close-v3"]
-    assert new["extends"]["episodes"] == {"reach-v3": 1, "drawer-close-v3": 1} and new["wall_s"] > old["wall_s"]
+def test_record_metaworld_extend_and_continue(tmp_path, monkeypatch):
+    # a recording topped up from a copy of an older one keeps its demonstrations and continues its seeds;
+    # stopped with an episode written after its last snapshot, it continues from that snapshot
+    import gc
+
     import numpy as np
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    sys.path.insert(0, str(EXAMPLES))
+    import record_metaworld_demos as rec
+
+    tasks = ["reach-v3", "drawer-close-v3"]
+    run("record_metaworld_demos.py", f"--root={tmp_path / 'old'}", "--episodes=1", "--tasks", *tasks, "--size=32",
+        "--max-steps=150")
+    old = json.loads((tmp_path / "old/recording_summary.json").read_text())
+
+    class Stopped(Exception):
+        pass
+
+    real_save, saved = LeRobotDataset.save_episode, []
+
+    def save_then_stop(self, *args, **kwargs):
+        real_save(self, *args, **kwargs)
+        saved.append(True)
+        if len(saved) == 2:  # the second new episode is on disk, not yet in a snapshot
+            raise Stopped
+
+    counts = {"reach-v3": 3, "drawer-close-v3": 1}
+    args = (tmp_path / "new", tasks, counts, 32)
+    kwargs = {"max_steps": 150, "seed": 0, "extend": tmp_path / "old", "snapshot_every": 1, "verbose": False}
+    monkeypatch.setattr(LeRobotDataset, "save_episode", save_then_stop)
+    with pytest.raises(Stopped):
+        rec.record(*args, **kwargs)
+    monkeypatch.setattr(LeRobotDataset, "save_episode", real_save)
+    gc.collect()  # (the stopped writer's clean-up runs now, not inside the continued recording)
+    snapshot = json.loads((rec.snapshot_dir(tmp_path / "new") / "recording_summary.json").read_text())
+    assert snapshot["tasks"]["reach-v3"]["seeds"] == old["tasks"]["reach-v3"]["seeds"] + [1]
+    assert not (tmp_path / "new/recording_summary.json").exists()
+    new = rec.record(*args, **kwargs)  # the same call continues it
+    assert new["resumed"] == 1 and not rec.snapshot_dir(tmp_path / "new").exists()
+    assert new["tasks"]["reach-v3"]["seeds"] == old["tasks"]["reach-v3"]["seeds"] + [1, 2]
+    assert new["tasks"]["drawer-close-v3"] == old["tasks"]["drawer-close-v3"]
+    assert new["extends"]["episodes"] == {"reach-v3": 1, "drawer-close-v3": 1} and new["wall_s"] > old["wall_s"]
+    assert json.loads((tmp_path / "new/recording_summary.json").read_text()) == new
     old_ds, new_ds = (LeRobotDataset(f"local/{n}", root=tmp_path / n) for n in ("old", "new"))
-    assert (new_ds.meta.total_episodes, old_ds.meta.total_episodes) == (3, 2)
-    assert new_ds.meta.total_frames == new["frames"] and old_ds.num_frames == old["frames"]
+    assert (new_ds.meta.total_episodes, old_ds.meta.total_episodes) == (4, 2)  # the stopped episode once
+    assert new_ds.meta.total_frames == new["frames"] == new_ds.num_frames and old_ds.num_frames == old["frames"]
     for i in range(old_ds.num_frames):
         a, b = old_ds[i], new_ds[i]
         assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in ("observation.image", "action")), i
     assert new_ds[new_ds.num_frames - 1]["task"] == "Reach a goal position"
-    sys.path.insert(0, str(EXAMPLES))
-    from record_metaworld_demos import episode_counts, record
-
     with pytest.raises(ValueError, match="cannot be extended"):  # other settings than the source's
-        record(tmp_path / "bad", ["reach-v3", "drawer-close-v3"], 1, 48, max_steps=150, seed=0, extend=tmp_path / "old")
+        rec.record(tmp_path / "bad", tasks, 1, 48, max_steps=150, seed=0, extend=tmp_path / "old")
     assert not (tmp_path / "bad").exists()
     with pytest.raises(ValueError, match="names a task that is not recorded"):
-        episode_counts(["reach-v3", "drawer-close-v3"], 1, ["push-v3=3"])
+        rec.episode_counts(tasks, 1, ["push-v3=3"])
 
 
 def test_rt1_data_contract_and_load_pretrained(tmp_path):
