@@ -26,7 +26,9 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$(sha256sum pyproject.toml)" ]; then
   # torch's CUDA build and its CUDA libraries fill ~6.5 GB of .venv, and pip's wheel cache would keep
   # another ~3 GB copy of them: on a short disk, install without the cache, and say when even that
   # will not fit (pip's own "No space left on device" does not say what needed the room).
-  free_gb=$(df -Pk . "${TMPDIR:-/tmp}" | awk 'NR > 1 { gb = int($4 / 1048576); if (min == "" || gb < min) min = gb } END { print min }')
+  free_gb=$(df -Pk . "${TMPDIR:-/tmp}" 2>/dev/null \
+    | awk 'NR > 1 { gb = int($4 / 1048576); if (min == "" || gb < min) min = gb } END { print min }') || true
+  free_gb=${free_gb:-16}  # (df could not tell: install as usual)
   pip_flags=(--quiet)
   if [ "$free_gb" -lt 16 ]; then
     pip_flags+=(--no-cache-dir)
