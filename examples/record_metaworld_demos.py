@@ -85,10 +85,15 @@ def snapshot_dir(root: Path) -> Path:
     return root.with_name(root.name + ".partial")
 
 
+def _snapshot_dirs(root: Path) -> tuple[Path, Path]:
+    """The snapshot of the recording into ``root`` and the folder a new one is staged in before it replaces it."""
+    snapshot = snapshot_dir(root)
+    return snapshot, snapshot.with_name(snapshot.name + ".new")
+
+
 def _last_snapshot(root: Path) -> Path | None:
     """The newest complete snapshot of an unfinished recording into ``root`` (its summary is written last)."""
-    snapshot = snapshot_dir(root)
-    for candidate in (snapshot, snapshot.with_name(snapshot.name + ".new")):
+    for candidate in _snapshot_dirs(root):
         if (candidate / "recording_summary.json").is_file():
             return candidate
     return None
@@ -99,8 +104,7 @@ def _take_snapshot(dataset: LeRobotDataset, root: Path, summary: dict) -> LeRobo
     then reopen it for more episodes (they go to new files, so the copy stays what it was)."""
     with preserve_scheduling():
         dataset.finalize()
-    snapshot = snapshot_dir(root)
-    new = snapshot.with_name(snapshot.name + ".new")
+    snapshot, new = _snapshot_dirs(root)
     shutil.rmtree(new, ignore_errors=True)
     shutil.copytree(root, new)
     (new / "recording_summary.json").write_text(json.dumps({**summary, "frames": dataset.meta.total_frames}))
@@ -160,6 +164,12 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
     def wall() -> float:
         return round(earlier_wall + time.time() - start, 1)
 
+    def progress(task: str, lengths: list[float], seeds: list[int], skipped_seeds: list[int]) -> dict:
+        return {"description": TASK_DESCRIPTIONS[task], "episodes": len(seeds),
+                "expert_failures_skipped": len(skipped_seeds),
+                "mean_length": float(np.mean(lengths)) if lengths else 0.0, "seeds": seeds,
+                "skipped_seeds": skipped_seeds}
+
     for task_index, task in enumerate(tasks):
         before = summary["tasks"].get(task, {"episodes": 0, "expert_failures_skipped": 0, "mean_length": 0.0,
                                             "seeds": [], "skipped_seeds": []})
@@ -169,15 +179,10 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
                              f"{counts[task]} asked for")
         if task in summary["tasks"] and before["episodes"] == counts[task]:
             continue  # complete in the recording extended or continued
-        kept, skipped = before["episodes"], before["expert_failures_skipped"]
+        kept = before["episodes"]
         seeds, skipped_seeds = list(before["seeds"]), list(before["skipped_seeds"])
         lengths = [before["mean_length"]] * kept  # only their mean is kept
         attempt = len(seeds) + len(skipped_seeds)  # every earlier attempt was kept or skipped
-
-        def progress() -> dict:
-            return {"description": TASK_DESCRIPTIONS[task], "episodes": kept, "expert_failures_skipped": skipped,
-                    "mean_length": float(np.mean(lengths)) if lengths else 0.0, "seeds": seeds,
-                    "skipped_seeds": skipped_seeds}
 
         env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
         bar = tqdm(total=counts[task], initial=kept, desc=f"Recording {task}", unit="episode")
@@ -203,7 +208,6 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
                 if terminated or truncated:
                     break
             if not success:
-                skipped += 1
                 skipped_seeds.append(episode_seed)
                 continue
             for frame in frames:
@@ -215,17 +219,17 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
             seeds.append(episode_seed)
             bar.update(1)
             if kept % snapshot_every == 0 or kept == counts[task]:
-                summary["tasks"][task] = progress()
+                summary["tasks"][task] = progress(task, lengths, seeds, skipped_seeds)
                 dataset = _take_snapshot(dataset, root, {**summary, "wall_s": wall()})
         bar.close()
         env.close()
-        summary["tasks"][task] = progress()
+        summary["tasks"][task] = progress(task, lengths, seeds, skipped_seeds)
     with preserve_scheduling():
         dataset.finalize()
     summary["frames"] = dataset.meta.total_frames
     summary["wall_s"] = wall()
     (root / "recording_summary.json").write_text(json.dumps(summary, indent=2))
-    for leftover in (snapshot_dir(root), snapshot_dir(root).with_name(snapshot_dir(root).name + ".new")):
+    for leftover in _snapshot_dirs(root):
         shutil.rmtree(leftover, ignore_errors=True)
     if verbose:
         print(json.dumps(summary, indent=2))
