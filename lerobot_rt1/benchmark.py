@@ -11,13 +11,16 @@ import argparse
 import copy
 import json
 import math
+import os
 import platform
 import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 import torchvision
@@ -346,6 +349,44 @@ def _allocator_compare(rounds: int, steps: int, batch_size: int = 16) -> dict:
     return {"batch_size": batch_size, "precision": "fp32", **rows, "speedup": round(speedup, 2)}
 
 
+def _compile_child(device: str, overrides: dict, action_dim: int, batch_size: int, steps: int) -> None:
+    """In a fresh process: time the first (compiling) step and ``steps`` later ones of a ``torch.compile``d
+    training step (``_config`` with ``overrides``), printed as JSON."""
+    overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}  # JSON gave lists
+    config = _config(device, action_dim, overrides["image_size"], **overrides, use_compile=True)
+    step, _ = _train_setup(config, batch_size, device, overrides["image_size"])
+    start = time.perf_counter()
+    step()
+    _sync(device)
+    first = time.perf_counter() - start
+    times = []
+    for _ in range(steps):
+        start = time.perf_counter()
+        step()
+        _sync(device)
+        times.append((time.perf_counter() - start) * 1e3)
+    print(json.dumps({"first_step_s": round(first, 1), "step_ms": round(statistics.median(times), 1)}))
+
+
+def _compile_cache_compare(device: str, overrides: dict, action_dim: int, batch_size: int = 16,
+                           steps: int = 3) -> dict:
+    """What ``torch.compile`` costs a new process: the compiled step in two child processes that share
+    a new, empty inductor cache (``TORCHINDUCTOR_CACHE_DIR``). The first compiles from nothing (a first
+    run on a machine); the second finds the first's compiled graphs on disk, as a ``--resume`` leg or
+    an evaluation on the same machine does (inductor's FX-graph and AOTAutograd caches, on by default)."""
+    rows = {}
+    with tempfile.TemporaryDirectory(prefix="rt1_inductor_cache_") as cache:
+        env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache}
+        code = ("import json, sys; from lerobot_rt1.benchmark import _compile_child; "
+                f"_compile_child({device!r}, json.loads(sys.argv[1]), {action_dim}, {batch_size}, {steps})")
+        for name in ("empty_cache", "warm_cache"):
+            out = subprocess.run([sys.executable, "-c", code, json.dumps(overrides)], capture_output=True,
+                                 text=True, check=True, env=env).stdout
+            rows[name] = json.loads(out.strip().splitlines()[-1])
+        cache_mb = sum(f.stat().st_size for f in Path(cache).rglob("*") if f.is_file()) / 2**20
+    return {"batch_size": batch_size, **rows, "cache_mb": round(cache_mb, 1)}
+
+
 def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: int, agreement_steps: int = 0,
         compile_rows: bool = False, sections: tuple[str, ...] = SECTIONS) -> dict:
     torch.manual_seed(0)
@@ -440,6 +481,8 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
             mw_variants["fp32_compiled"] = _copy(mw, use_compile=True)
             mw_variants["bf16_amp_compiled"] = _copy(mw, use_compile=True, use_amp=True)
         rows = result["train_metaworld_cpu"] = _train_compare(mw_variants, 16, train_repeats * 3, device, MW_HW)
+        if compile_rows:
+            rows["compile_cache"] = _compile_cache_compare(device, METAWORLD_CPU, 4)
         if device == "cpu":
             rows["allocator"] = _allocator_compare(2, train_repeats * 2)
         rows["optimizer"] = _train_compare({"default": _copy(mw, optimizer_fused=False), "fused": mw}, 16,
@@ -522,6 +565,12 @@ def markdown_table(result: dict) -> str:
                          f"{alloc['glibc_default']['page_faults_per_step']:,} / "
                          f"{alloc['keep_freed_memory']['page_faults_per_step']:,}; peak RSS "
                          f"{alloc['glibc_default']['peak_rss_mb']} / {alloc['keep_freed_memory']['peak_rss_mb']} MB"))
+        if "compile_cache" in mw:
+            cc = mw["compile_cache"]
+            rows.append(("  compiled fp32 step in a new process: first step, empty / warm inductor cache",
+                         f"{cc['empty_cache']['first_step_s']} / {cc['warm_cache']['first_step_s']} s "
+                         f"(then {cc['empty_cache']['step_ms']} / {cc['warm_cache']['step_ms']} ms a step; "
+                         f"cache {cc['cache_mb']} MB)"))
         if "optimizer" in mw:
             opt = mw["optimizer"]
             rows.append(("  fp32 step, torch's default Adam / fused Adam (`optimizer_fused`)",

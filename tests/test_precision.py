@@ -7,7 +7,7 @@ import logging
 
 import pytest
 import torch
-from helpers import tiny_config
+from helpers import TINY, tiny_config
 
 from lerobot_rt1 import RT1Config, RT1Policy
 from lerobot_rt1 import benchmark as bench
@@ -91,6 +91,25 @@ def test_compiled_policy_trains_and_acts_without_recompiling():
             policy.select_action(frame)
     assert _compile_counters() == warm, "compiled again after warm-up (a recompile or graph break per step)"
     assert losses[-1] < losses[0]
+
+
+def test_benchmark_times_compilation_in_new_processes_sharing_one_cache():
+    tiny = {k: v for k, v in TINY.items() if k not in ("device", "pretrained_backbone_weights")}
+    overrides = {**tiny, "image_size": HW, "compile_backend": "aot_eager"}
+    rows = bench._compile_cache_compare("cpu", overrides, 3, batch_size=2, steps=1)
+    assert set(rows) == {"batch_size", "empty_cache", "warm_cache", "cache_mb"} and rows["batch_size"] == 2
+    for name in ("empty_cache", "warm_cache"):
+        assert rows[name]["first_step_s"] > 0 and rows[name]["step_ms"] > 0
+    table = bench.markdown_table({"machine": {"device": "cpu", "name": "x", "torch_threads": 1, "torch": "t"},
+                                  "train_metaworld_cpu": {"batch_size": 2, "compile_cache": rows,
+                                                          "loss_curve": {"max_relative_gap": 0.0},
+                                                          "phases_fp32_ms": dict.fromkeys(
+                                                              ["data_loading", "preprocessor", "forward",
+                                                               "backward", "optimizer"], 1.0),
+                                                          "profile_fp32": {"share_by_operator": {}},
+                                                          "profile_bf16_amp": {"share_by_operator": {}}},
+                                  "peak_memory": {"rss_mb": 1.0}, "params": {"total": 1}})
+    assert f"{rows['empty_cache']['first_step_s']} / {rows['warm_cache']['first_step_s']} s" in table
 
 
 @pytest.mark.parametrize("amp", [False, True])
