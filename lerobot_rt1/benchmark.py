@@ -359,12 +359,7 @@ def _compile_child(device: str, overrides: dict, action_dim: int, batch_size: in
     step()
     _sync(device)
     first = time.perf_counter() - start
-    times = []
-    for _ in range(steps):
-        start = time.perf_counter()
-        step()
-        _sync(device)
-        times.append((time.perf_counter() - start) * 1e3)
+    times = _times_ms(step, steps, 0, device)
     print(json.dumps({"first_step_s": round(first, 1), "step_ms": round(statistics.median(times), 1)}))
 
 
