@@ -179,16 +179,14 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
                              f"{counts[task]} asked for")
         if task in summary["tasks"] and before["episodes"] == counts[task]:
             continue  # complete in the recording extended or continued
-        kept = before["episodes"]
         seeds, skipped_seeds = list(before["seeds"]), list(before["skipped_seeds"])
-        lengths = [before["mean_length"]] * kept  # only their mean is kept
-        attempt = len(seeds) + len(skipped_seeds)  # every earlier attempt was kept or skipped
+        lengths = [before["mean_length"]] * len(seeds)  # only their mean is kept
 
         env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
-        bar = tqdm(total=counts[task], initial=kept, desc=f"Recording {task}", unit="episode")
-        while kept < counts[task]:
+        bar = tqdm(total=counts[task], initial=len(seeds), desc=f"Recording {task}", unit="episode")
+        while len(seeds) < counts[task]:
+            attempt = len(seeds) + len(skipped_seeds)  # every earlier attempt was kept or skipped
             episode_seed = seed + 1000 * task_index + attempt
-            attempt += 1
             observation, _ = env.reset(seed=episode_seed)
             frames = []
             success = False
@@ -214,11 +212,10 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
                 dataset.add_frame(frame)
             with preserve_scheduling():  # a video encoder may leave this thread real-time (as root)
                 dataset.save_episode()
-            kept += 1
             lengths.append(len(frames))
             seeds.append(episode_seed)
             bar.update(1)
-            if kept % snapshot_every == 0 or kept == counts[task]:
+            if len(seeds) % snapshot_every == 0 or len(seeds) == counts[task]:
                 summary["tasks"][task] = progress(task, lengths, seeds, skipped_seeds)
                 dataset = _take_snapshot(dataset, root, {**summary, "wall_s": wall()})
         bar.close()
