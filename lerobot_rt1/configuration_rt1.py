@@ -80,10 +80,12 @@ class RT1Config(PreTrainedConfig):
             for all parameters instead of a loop over them, the same update up to rounding. False: torch's
             default implementation.
         use_compile: ``torch.compile`` the image encoder, TokenLearner and transformer, for training and
-            ``select_action``. Off by default: on a CPU it compiles for minutes (a 2-core Xeon: 436 s, then
-            a 1.16x faster step; an AMX CPU: no faster), again in every new process
-            (``python -m lerobot_rt1.benchmark --compile`` measures both).
-        compile_backend: the ``torch.compile`` backend (``inductor``; ``aot_eager`` only traces).
+            ``select_action``. Off by default: on a CPU the first process on a machine compiles for
+            minutes (a 2-core Xeon: 443 s, then a 1.16x faster step; an AMX CPU: no faster), later ones
+            ~30 s, reading inductor's on-disk cache (``python -m lerobot_rt1.benchmark --compile``
+            measures all three).
+        compile_backend: the ``torch.compile`` backend (``inductor``; ``aot_eager`` and ``eager`` only
+            trace: quick, for tests).
         cpu_keep_freed_memory: on a CPU, keep freed memory in the process instead of handing it back to
             the kernel after every step (two glibc ``mallopt`` settings, process-wide, applied when the
             policy is built; ``cpu_memory.py``). A training step then stops paying page faults for

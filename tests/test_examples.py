@@ -88,8 +88,8 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     with pytest.raises(SystemExit, match="choose another --out"):  # never a recording of other counts
         study_in_process(monkeypatch, capsys, *args, "--task-episodes", "reach-v3=3")
     # a larger recording for a new run starts from this one and records only the third demonstration
-    run("metaworld_multitask.py", *MW_SMOKE, f"--out={tmp_path / 'mw3'}", f"--results={tmp_path / 'res3'}",
-        "--task-episodes", "reach-v3=3", f"--extend-recording={tmp_path / 'mw/dataset'}", "--until=record")
+    study_in_process(monkeypatch, capsys, *MW_SMOKE, f"--out={tmp_path / 'mw3'}", f"--results={tmp_path / 'res3'}",
+                     "--task-episodes", "reach-v3=3", f"--extend-recording={tmp_path / 'mw/dataset'}", "--until=record")
     recording = json.loads((tmp_path / "res3/results.json").read_text())["recording"]
     assert recording["tasks"]["reach-v3"]["episodes"] == 3 and recording["extends"]["episodes"] == {"reach-v3": 2}
     assert recording["tasks"]["reach-v3"]["seeds"][:2] == results["recording"]["tasks"]["reach-v3"]["seeds"]
@@ -113,7 +113,7 @@ def test_metaworld_scaling_stage_alone(tmp_path, monkeypatch, capsys):
              "wall_s": {"record": 1.0, "train": {}, "eval": {}}}
     write_results(study, tmp_path / "res")
     before_scaling = json.loads((tmp_path / "res/results.json").read_text())
-    run("metaworld_multitask.py", *alone_args)
+    study_in_process(monkeypatch, capsys, *alone_args)
     alone = json.loads((tmp_path / "res/results.json").read_text())
     assert not (tmp_path / "mw/dataset").exists() and set(alone["scaling"]["runs"]) == {"1"}
     assert {k: v for k, v in alone.items() if k != "scaling"} == before_scaling
@@ -130,13 +130,13 @@ def test_metaworld_scaling_stage_alone(tmp_path, monkeypatch, capsys):
     (demos / "wall_s.json").unlink()
     (demos / "checkpoints/last").unlink()
     (demos / "checkpoints/last").symlink_to("000001")
-    resumed = run("metaworld_multitask.py", *alone_args)
+    resumed = study_in_process(monkeypatch, capsys, *alone_args)
     assert "--resume=true" in resumed and (demos.parent / "demos_1_train_resume_1.log").is_file()
     assert (demos / "checkpoints/000002/pretrained_model/model.safetensors").is_file()
     first_leg, second_leg = json.loads((demos / "wall_s.json").read_text())["legs"]
     assert 0 < first_leg < point["train_wall_s"] and second_leg > 0
     # more evaluation episodes extend the finished ones: only the new seed runs, and they join in seed order
-    longer = run("metaworld_multitask.py", *alone_args, "--scaling-eval-episodes=2")
+    longer = study_in_process(monkeypatch, capsys, *alone_args, "--scaling-eval-episodes=2")
     assert "lerobot-train" not in longer and "--seed=10001" in longer and "--seed=10000" not in longer
     extended = json.loads((tmp_path / "res/results.json").read_text())["scaling"]["runs"]["1"]
     assert extended["episodes"] == 2 and extended["seeds"] == [10_000, 10_001]
@@ -176,40 +176,41 @@ def test_pusht_quickstart(tmp_path):
     assert list((tmp_path / "qs/eval/videos").glob("**/*.mp4"))
 
 
-def test_metaworld_eval_frames(tmp_path):
+def test_metaworld_eval_frames():
     # the patched env: videos get the observation's own frame (equal to a fresh render), the policy the
     # recorder's resize of it, and episodes the cap
-    script = f"""
-import sys; sys.path.insert(0, {str(EXAMPLES)!r})
-import numpy as np
-from lerobot.envs.metaworld import MetaworldEnv
-from metaworld_eval import patch_metaworld_env
-from record_metaworld_demos import resize
-patch_metaworld_env(max_episode_steps=7, observation_size=64)
-env = MetaworldEnv(task="reach-v3", obs_type="pixels_agent_pos")
-obs, _ = env.reset(seed=3)
-assert env._max_episode_steps == 7 and env.observation_space["pixels"].shape == (64, 64, 3)
-for _ in range(3):
-    obs, *_ = env.step(env.action_space.sample())
-frame = env.render()
-fresh = np.flip(env._env.render(), (0, 1))
-assert frame.shape == (480, 480, 3) and np.array_equal(frame, fresh), "video frame differs from a render"
-assert obs["pixels"].shape == (64, 64, 3) and np.array_equal(obs["pixels"], resize(fresh, 64))
-patch_metaworld_env(max_episode_steps=7, observation_size=64, crop=(80, 100, 320, 320))
-env = MetaworldEnv(task="reach-v3", obs_type="pixels_agent_pos")
-obs, _ = env.reset(seed=3)
-window = np.flip(env._env.render(), (0, 1))[80:400, 100:420]
-assert np.array_equal(obs["pixels"], resize(window, 64)), "the crop is not the recorder's"
-try:
-    resize(fresh, 64, (200, 0, 320, 320))
-    raise AssertionError("a crop past the frame's edge was accepted")
-except ValueError as e:
-    assert "(200, 0, 320, 320)" in str(e) and "(480, 480, 3)" in str(e)
-print("patch ok")
-"""
-    proc = scheduling.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
-                          env={**__import__("os").environ, "MUJOCO_GL": "egl"})
-    assert proc.returncode == 0 and "patch ok" in proc.stdout, proc.stdout + proc.stderr
+    import numpy as np
+    from lerobot.envs.metaworld import MetaworldEnv
+
+    sys.path.insert(0, str(EXAMPLES))
+    from metaworld_eval import patch_metaworld_env, restore_metaworld_env
+    from record_metaworld_demos import resize
+
+    try:
+        patch_metaworld_env(max_episode_steps=7, observation_size=64)
+        env = MetaworldEnv(task="reach-v3", obs_type="pixels_agent_pos")
+        obs, _ = env.reset(seed=3)
+        assert env._max_episode_steps == 7 and env.observation_space["pixels"].shape == (64, 64, 3)
+        for _ in range(3):
+            obs, *_ = env.step(env.action_space.sample())
+        frame = env.render()
+        fresh = np.flip(env._env.render(), (0, 1))
+        assert frame.shape == (480, 480, 3) and np.array_equal(frame, fresh), "video frame differs from a render"
+        assert obs["pixels"].shape == (64, 64, 3) and np.array_equal(obs["pixels"], resize(fresh, 64))
+        env.close()
+        patch_metaworld_env(max_episode_steps=7, observation_size=64, crop=(80, 100, 320, 320))
+        env = MetaworldEnv(task="reach-v3", obs_type="pixels_agent_pos")
+        obs, _ = env.reset(seed=3)
+        window = np.flip(env._env.render(), (0, 1))[80:400, 100:420]
+        assert np.array_equal(obs["pixels"], resize(window, 64)), "the crop is not the recorder's"
+        env.close()
+    finally:
+        restore_metaworld_env()
+    with pytest.raises(ValueError, match=r"\(200, 0, 320, 320\) does not fit in a frame of shape \(480, 480, 3\)"):
+        resize(fresh, 64, (200, 0, 320, 320))  # a crop past the frame's edge
+    restored = MetaworldEnv(task="reach-v3", obs_type="pixels_agent_pos")
+    assert restored._max_episode_steps != 7 and restored.observation_space["pixels"].shape == (480, 480, 3)
+    restored.close()
 
 
 def test_record_metaworld_extend_and_continue(tmp_path, monkeypatch):
@@ -313,12 +314,16 @@ def test_metaworld_results_pending_and_skipped(tmp_path):
     assert {row.count("|") for row in rows} == {4}
 
 
-def test_metaworld_goal_view(tmp_path):
+def test_metaworld_goal_view(tmp_path, monkeypatch):
     # the goal dot is found where the camera projects the goal, and goals along one camera ray land on
     # the same pixel; reach's goal box leaves a single-view depth ambiguity, push's (on the table) none
+    sys.path.insert(0, str(EXAMPLES))
+    from metaworld_goal_view import main
+
     out = tmp_path / "goal_view.json"
-    run("metaworld_goal_view.py", "--tasks", "reach-v3", "push-v3", "--seeds", "10000", "--samples=500",
-        f"--output={out}")
+    monkeypatch.setattr(sys, "argv", ["metaworld_goal_view.py", "--tasks", "reach-v3", "push-v3", "--seeds", "10000",
+                                      "--samples=500", f"--output={out}"])
+    main()
     reach, push = json.loads(out.read_text())
     for task in (reach, push):
         [seed] = task["seeds"]

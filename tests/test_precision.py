@@ -95,7 +95,7 @@ def test_compiled_policy_trains_and_acts_without_recompiling():
 
 def test_benchmark_times_compilation_in_new_processes_sharing_one_cache():
     tiny = {k: v for k, v in TINY.items() if k not in ("device", "pretrained_backbone_weights")}
-    overrides = {**tiny, "image_size": HW, "compile_backend": "aot_eager"}
+    overrides = {**tiny, "image_size": HW, "compile_backend": "eager"}
     rows = bench._compile_cache_compare("cpu", overrides, 3, batch_size=2, steps=1)
     assert set(rows) == {"batch_size", "empty_cache", "warm_cache", "cache_mb"} and rows["batch_size"] == 2
     for name in ("empty_cache", "warm_cache"):
