@@ -327,6 +327,15 @@ def _allocator_child(keep: bool, steps: int, batch_size: int) -> None:
     print(json.dumps({"step_ms": times, "faults": faults, "in_effect": bool(cpu_memory._applied), "rss_mb": rss_mb}))
 
 
+def _child_json(code: str, *args: str, env: dict | None = None) -> dict:
+    """Run ``code`` in a fresh Python process; returns the JSON object its last output line holds. A
+    failing child raises with the end of its stderr (the traceback), not only its exit status."""
+    proc = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, env=env)
+    if proc.returncode != 0:
+        raise RuntimeError(f"benchmark child process exited with status {proc.returncode}:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def _allocator_compare(rounds: int, steps: int, batch_size: int = 16) -> dict:
     """The CPU-sized fp32 step with glibc's default malloc settings and with ``cpu_keep_freed_memory``,
     each in its own child process, the two alternated ``rounds`` times (same machine load for both)."""
@@ -335,8 +344,7 @@ def _allocator_compare(rounds: int, steps: int, batch_size: int = 16) -> dict:
         for name, keep in (("glibc_default", False), ("keep_freed_memory", True)):
             code = ("from lerobot_rt1.benchmark import _allocator_child; "
                     f"_allocator_child({keep}, {steps}, {batch_size})")
-            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-            runs[name].append(json.loads(out.strip().splitlines()[-1]))
+            runs[name].append(_child_json(code))
     rows = {}
     for name, results in runs.items():
         times = [t for r in results for t in r["step_ms"]]
@@ -375,9 +383,7 @@ def _compile_cache_compare(device: str, overrides: dict, action_dim: int, batch_
         code = ("import json, sys; from lerobot_rt1.benchmark import _compile_child; "
                 f"_compile_child({device!r}, json.loads(sys.argv[1]), {action_dim}, {batch_size}, {steps})")
         for name in ("empty_cache", "warm_cache"):
-            out = subprocess.run([sys.executable, "-c", code, json.dumps(overrides)], capture_output=True,
-                                 text=True, check=True, env=env).stdout
-            rows[name] = json.loads(out.strip().splitlines()[-1])
+            rows[name] = _child_json(code, json.dumps(overrides), env=env)
         cache_mb = sum(f.stat().st_size for f in Path(cache).rglob("*") if f.is_file()) / 2**20
     return {"batch_size": batch_size, **rows, "cache_mb": round(cache_mb, 1)}
 

@@ -112,6 +112,13 @@ def test_benchmark_times_compilation_in_new_processes_sharing_one_cache():
     assert f"{rows['empty_cache']['first_step_s']} / {rows['warm_cache']['first_step_s']} s" in table
 
 
+def test_benchmark_child_failure_shows_its_traceback():
+    code = "import json, sys; print('noise'); print(json.dumps({'n': int(sys.argv[1])}))"
+    assert bench._child_json(code, "3") == {"n": 3}  # the last line of its output
+    with pytest.raises(RuntimeError, match=r"(?s)status 1:.*ValueError: no such config field 'width'"):
+        bench._child_json("raise ValueError(\"no such config field 'width'\")")
+
+
 @pytest.mark.parametrize("amp", [False, True])
 def test_benchmark_training_rows_run(amp):
     config = tiny_config(image_shape=(3, *HW), use_amp=amp)
