@@ -319,7 +319,9 @@ def write_results(results: dict, results_dir: Path) -> None:
                            + (f" ({'bf16' if r.get('use_amp', True) else 'fp32'})" if len(precision) > 1 else "")
                            for r in runs)
         trained = f" in {precision.pop()}" if len(precision) == 1 else ""
-        lines += ["", f"Data scaling, RT-1 on `{scaling['task']}` alone, {scaling['steps']} steps{trained}: {points}."]
+        size = scaling["recording"]["size"]
+        lines += ["", f"Data scaling, RT-1 on `{scaling['task']}` alone, {size}x{size} frames, {scaling['steps']} "
+                      f"steps{trained}: {points}."]
     walls = results["wall_s"]
     parts = [f"recording {walls['record'] / 60:.1f} min"] + [
         f"{POLICIES[n]['label']} training {w / 60:.1f} min" for n, w in walls.get("train", {}).items()] + [
@@ -578,12 +580,20 @@ def scaling(args: argparse.Namespace, results: dict) -> None:
             shutil.rmtree(scaling_data)
         record(scaling_data, [task], max(args.scaling_demos), args.size, max_steps=args.record_max_steps, seed=0,
                crop=args.crop)
-    # points reported earlier stay reported (with their own episode count) until re-evaluated here
+    recording = json.loads((scaling_data / "recording_summary.json").read_text())
+    if (recording["size"], recording.get("crop")) != (args.size, args.crop):
+        raise SystemExit(f"{scaling_data} holds {recording['size']} px demonstrations, crop {recording.get('crop')}, "
+                         f"not {args.size} px, crop {args.crop}: choose another --out")
+    # points reported earlier stay reported (with their own episode count) until re-evaluated here; a
+    # curve of other frames (size, crop) or steps is replaced, never mixed with this one
     before = results.get("scaling") or {}
-    kept = before.get("runs", {}) if (before.get("task"), before.get("steps")) == (task, args.scaling_steps) else {}
+    frames = {k: before.get("recording", {}).get(k) for k in ("size", "crop")}
+    same = (before.get("task"), before.get("steps"), frames) == (task, args.scaling_steps,
+                                                                 {"size": args.size, "crop": args.crop})
     results["scaling"] = {"task": task, "steps": args.scaling_steps,
-                          "runs": {n: r for n, r in kept.items() if int(n) in args.scaling_demos},
-                          "recording": json.loads((scaling_data / "recording_summary.json").read_text())}
+                          "runs": {n: r for n, r in before.get("runs", {}).items()
+                                   if same and int(n) in args.scaling_demos},
+                          "recording": recording}
     for n in sorted(args.scaling_demos):
         out = args.out / f"scaling_{task}_runs" / f"demos_{n}"
         if not run_rt1 and trained_steps(out) != args.scaling_steps:

@@ -124,7 +124,10 @@ def test_metaworld_scaling_stage_alone(tmp_path, monkeypatch, capsys):
     assert trained["dataset"]["episodes"] == [0]  # the first N demonstrations of the scaling recording
     config = json.loads((Path(__file__).parents[1] / "configs/metaworld_mt10.json").read_text())
     assert config["policy"]["use_amp"] is True and point["use_amp"] is False  # --rt1-amp=off overrides it
-    assert "Data scaling" in (tmp_path / "res/results.md").read_text()
+    table = (tmp_path / "res/results.md").read_text()
+    assert "Data scaling, RT-1 on `reach-v3` alone, 64x64 frames, 2 steps in fp32" in table
+    with pytest.raises(SystemExit, match=r"holds 64 px demonstrations, crop \[80, 100, 320, 320\], not 48 px"):
+        study_in_process(monkeypatch, capsys, *alone_args, "--size=48")  # its recording is of other frames
     # a run stopped after its periodic checkpoint at step 1 resumes there, its wall time counted to that checkpoint
     shutil.rmtree(demos / "checkpoints/000002")
     (demos / "wall_s.json").unlink()
