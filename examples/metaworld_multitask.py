@@ -587,9 +587,9 @@ def scaling(args: argparse.Namespace, results: dict) -> None:
     # points reported earlier stay reported (with their own episode count) until re-evaluated here; a
     # curve of other frames (size, crop) or steps is replaced, never mixed with this one
     before = results.get("scaling") or {}
-    frames = {k: before.get("recording", {}).get(k) for k in ("size", "crop")}
-    same = (before.get("task"), before.get("steps"), frames) == (task, args.scaling_steps,
-                                                                 {"size": args.size, "crop": args.crop})
+    earlier = before.get("recording", {})
+    same = ((before.get("task"), before.get("steps"), earlier.get("size"), earlier.get("crop"))
+            == (task, args.scaling_steps, args.size, args.crop))
     results["scaling"] = {"task": task, "steps": args.scaling_steps,
                           "runs": {n: r for n, r in before.get("runs", {}).items()
                                    if same and int(n) in args.scaling_demos},
