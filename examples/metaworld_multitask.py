@@ -333,15 +333,17 @@ def write_results(results: dict, results_dir: Path) -> None:
 
     fig, axes = plt.subplots(1, 3, figsize=(17, 4.2), gridspec_kw={"width_ratios": [3, 1.2, 1]})
     width = 0.8 / max(len(cols), 1)
-    for k, (name, setting, label) in enumerate(cols):
+    for k, (name, setting, label) in enumerate(cols):  # a column keeps its slot and colour while others run
         evals = results["policies"][name]["eval"].get(setting, {})
+        if not evals:  # not evaluated yet: no bars and no legend entry (results.md says "not run yet")
+            continue
         xs = [i + (k - (len(cols) - 1) / 2) * width for i, t in enumerate(tasks) if t in evals]
-        axes[0].bar(xs, [evals[t]["success"] for t in tasks if t in evals], width, label=label)
+        axes[0].bar(xs, [evals[t]["success"] for t in tasks if t in evals], width, label=label, color=f"C{k}")
     axes[0].set_xticks(range(len(tasks)), [t.removesuffix("-v3") for t in tasks], rotation=25, ha="right")
     axes[0].set_ylim(0, 1.05)
     axes[0].set_ylabel("success rate")
-    if cols:
-        axes[0].legend(fontsize=8, ncol=len(cols))
+    if axes[0].containers:
+        axes[0].legend(fontsize=8, ncol=len(axes[0].containers))
     axes[0].set_title("success per task (lerobot-eval loop, unseen seeds)")
     for name, entry in results["policies"].items():
         if entry["loss_curve"]:

@@ -284,7 +284,7 @@ def test_rt1_data_contract_and_load_pretrained(tmp_path):
     assert "11-d actions" in loaded and "step 1: action" in loaded
 
 
-def test_metaworld_results_pending_and_skipped(tmp_path):
+def test_metaworld_results_pending_and_skipped(tmp_path, monkeypatch):
     # a study stopped half-way (and without ACT / Diffusion): unfinished cells say so, no "nan", no empty legend
     sys.path.insert(0, str(EXAMPLES))
     from metaworld_multitask import write_results
@@ -310,11 +310,28 @@ def test_metaworld_results_pending_and_skipped(tmp_path):
     write_results(results, tmp_path / "res")
     assert "| **mean** | | | **75%** |" in (tmp_path / "res/results.md").read_text()
     assert (tmp_path / "res/results.png").stat().st_size > 1000
+    # ACT trained, not evaluated: its cells say so, and the success plot has no bars or legend entry for it
+    from matplotlib.figure import Figure
+
+    legends, save = [], Figure.savefig
+
+    def save_and_record_legend(fig, *args, **kwargs):
+        legend = fig.axes[0].get_legend()
+        legends.append([text.get_text() for text in legend.get_texts()] if legend else None)
+        return save(fig, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", save_and_record_legend)
+    act = {"label": "ACT", "train_wall_s": 60.0, "loss_curve": [(1, 3.0)], "loss_name": "L1 + KL", "eval": {}}
+    write_results({**results, "policies": {**results["policies"], "act": act}}, tmp_path / "act")
+    assert legends[-1] == ["RT-1"]
+    assert "| reach-v3 | Reach a goal position | 20 (1 skipped) | 1/2 | not run yet | not run yet |" in (
+        tmp_path / "act/results.md").read_text()
     # only the recording has run: the table has no policy column, and its rows no stray cell
     write_results({**results, "policies": {}, "wall_s": {"record": 120.0, "train": {}, "eval": {}}}, tmp_path / "bare")
     rows = [line for line in (tmp_path / "bare/results.md").read_text().splitlines() if line.startswith("|")]
     assert rows[0] == "| task | instruction | demonstrations |" and rows[-1] == "| **mean** | | |"
     assert {row.count("|") for row in rows} == {4}
+    assert legends == [["RT-1"], None]  # nothing evaluated: no legend at all
 
 
 def test_metaworld_goal_view(tmp_path, monkeypatch):
