@@ -504,8 +504,9 @@ def main() -> None:
         else:
             continue
         results["wall_s"]["train"][name] = round(wall, 1)
+        reported = results["policies"].get(name, {}).get("eval", {})  # kept until evaluated again below
         results["policies"][name] = {"label": POLICIES[name]["label"], "train_wall_s": round(wall, 1),
-                                     "loss_name": POLICIES[name]["loss"], "eval": {},
+                                     "loss_name": POLICIES[name]["loss"], "eval": reported,
                                      "loss_curve": losses(args.out / f"{name}_train.log", min(25, args.steps))}
         write_results(results, args.results)
     if args.until == "train":

@@ -75,6 +75,8 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     only_rt1 = study_in_process(monkeypatch, capsys, *args, "--policies", "rt1")  # reports the others' cached runs
     assert "$ " not in only_rt1
     assert json.loads((tmp_path / "res/results.json").read_text()) == results
+    study_in_process(monkeypatch, capsys, *args, "--until=train")  # stopped before evaluating: columns stay
+    assert json.loads((tmp_path / "res/results.json").read_text()) == results
     # without the earlier outputs (another machine), the policies left out keep their reported columns and checks
     for gone in ("rt1", "act", "checks_2", *(f"eval/{p.name}" for p in (tmp_path / "mw/eval").glob("[ra]*"))):
         shutil.rmtree(tmp_path / "mw" / gone)
