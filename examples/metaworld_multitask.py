@@ -111,13 +111,18 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
     done = trained_steps(out)
     if done >= steps:
         return json.loads((out / "wall_s.json").read_text())["wall_s"]
+    # the start of the current leg and the training time of the legs before it, so that a pause between
+    # legs is never counted as training
     started = out.parent / f"{out.name}_train_started.json"
     if done:
         if (out / "wall_s.json").exists():  # a finished shorter schedule
             previous = json.loads((out / "wall_s.json").read_text())["wall_s"]
+            (out / "wall_s.json").unlink()  # written again when this leg finishes
         else:  # stopped after a periodic checkpoint: the time until that checkpoint (what came after is redone)
+            leg_start = json.loads(started.read_text())
             saved = (out / "checkpoints/last/training_state/training_step.json").resolve().stat().st_mtime
-            previous = saved - json.loads(started.read_text())["time"]
+            previous = leg_start.get("before", 0.0) + max(0.0, saved - leg_start["time"])
+        started.write_text(json.dumps({"time": time.time(), "before": previous}))
         leg = out.parent / f"{out.name}_train_resume_{done}.log"
         config = out / "checkpoints/last/pretrained_model/train_config.json"
         wall = previous + cli("lerobot-train", f"--config_path={config}", "--resume=true", f"--steps={steps}",

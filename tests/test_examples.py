@@ -1,6 +1,7 @@
 """The examples run as documented (CI-sized arguments)."""
 
 import json
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -135,6 +136,10 @@ def test_metaworld_scaling_stage_alone(tmp_path, monkeypatch, capsys):
     (demos / "wall_s.json").unlink()
     (demos / "checkpoints/last").unlink()
     (demos / "checkpoints/last").symlink_to("000001")
+    started = demos.parent / "demos_1_train_started.json"  # as if the first leg had stopped 10 minutes ago
+    started.write_text(json.dumps({"time": json.loads(started.read_text())["time"] - 600}))
+    saved = demos / "checkpoints/000001/training_state/training_step.json"
+    os.utime(saved, (saved.stat().st_mtime - 600,) * 2)
     resumed = study_in_process(monkeypatch, capsys, *alone_args)
     assert "--resume=true" in resumed and (demos.parent / "demos_1_train_resume_1.log").is_file()
     assert (demos / "checkpoints/000002/pretrained_model/model.safetensors").is_file()
@@ -153,6 +158,11 @@ def test_metaworld_scaling_stage_alone(tmp_path, monkeypatch, capsys):
     kept = study_in_process(monkeypatch, capsys, *alone_args, "--scaling-eval-episodes=3", "--policies", "act")
     assert "$ " not in kept
     assert json.loads((tmp_path / "res/results.json").read_text())["scaling"]["runs"]["1"] == extended
+    # stopped again, after a checkpoint of the resumed leg: the pause before that leg is not training time
+    (demos / "wall_s.json").unlink()
+    study_in_process(monkeypatch, capsys, *alone_args, "--scaling-steps=3")
+    until_second_stop = json.loads((demos / "wall_s.json").read_text())["legs"][0]
+    assert first_leg < until_second_stop < first_leg + second_leg + 1
 
 
 def test_quickstart_main_job(tmp_path):
