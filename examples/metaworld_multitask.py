@@ -98,13 +98,28 @@ def trained_steps(out: Path) -> int:
     return json.loads(state.read_text())["step"] if state.exists() else 0
 
 
+def training_losses(out: Path, log_freq: int) -> list[tuple[int, float]]:
+    """(step, loss) of the training in ``out`` over all its legs: the first leg's log and one log per
+    resumed leg (``<name>_train_resume_<step>.log``), each leg counted from the checkpoint it resumed;
+    what a leg logged after the checkpoint that the next leg resumed from was trained again and is dropped."""
+    first = (out.parent / f"{out.name}_train.log").read_text()
+    first = first.split("Resuming data order")[0]  # older runs appended their resumed legs to the first log
+    legs = sorted((int(log.stem.rsplit("_", 1)[1]), log.read_text())
+                  for log in out.parent.glob(f"{out.name}_train_resume_*.log"))
+    legs = [(0, first), *legs]
+    ends = [start for start, _ in legs[1:]] + [None]
+    return [(step, loss) for (start, text), end in zip(legs, ends, strict=True)
+            for step, loss in losses(text, log_freq, first_step=start) if end is None or step <= end]
+
+
 def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, seed: int, size: int, config: Path,
           extra: tuple[str, ...] = (), save_every: int = 0) -> float:
     """Train ``policy`` for ``steps``; returns the training wall time in seconds (all legs together).
 
     A finished run is reused; a run with fewer steps (a longer schedule asked for, or a run stopped after
     one of the checkpoints written every ``save_every`` steps; 0: only at the end) is continued with
-    ``lerobot-train --resume=true`` (weights, optimizer, RNG and data order restored), its log appended.
+    ``lerobot-train --resume=true`` (weights, optimizer, RNG and data order restored), each leg logged
+    on its own (``training_losses`` joins them).
     """
     save_freq = min(save_every, steps) if save_every > 0 else steps
     log = out.parent / f"{out.name}_train.log"
@@ -127,8 +142,6 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
         config = out / "checkpoints/last/pretrained_model/train_config.json"
         wall = previous + cli("lerobot-train", f"--config_path={config}", "--resume=true", f"--steps={steps}",
                               f"--save_freq={save_freq}", log=leg, echo=True)
-        with open(log, "a") as f:
-            f.write(leg.read_text())
         (out / "wall_s.json").write_text(json.dumps({"wall_s": wall, "legs": [previous, wall - previous]}))
         return wall
     if out.exists():  # a run stopped before its first checkpoint: start it again
@@ -512,7 +525,7 @@ def main() -> None:
         reported = results["policies"].get(name, {}).get("eval", {})  # kept until evaluated again below
         results["policies"][name] = {"label": POLICIES[name]["label"], "train_wall_s": round(wall, 1),
                                      "loss_name": POLICIES[name]["loss"], "eval": reported,
-                                     "loss_curve": losses(args.out / f"{name}_train.log", min(25, args.steps))}
+                                     "loss_curve": training_losses(args.out / name, min(25, args.steps))}
         write_results(results, args.results)
     if args.until == "train":
         return

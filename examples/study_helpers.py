@@ -43,10 +43,12 @@ def episode_successes(eval_info: dict) -> list[bool]:
     return [bool(e["success"]) for e in eval_info["per_episode"]]
 
 
-def losses(log: Path, log_freq: int) -> list[tuple[int, float]]:
-    """(step, loss) of each training log line (LeRobot prints steps >= 1000 as "1K", so count lines)."""
-    values = re.findall(r"step:\S+ smpl:\S+ .*?loss:([0-9.]+)", log.read_text())
-    return [((i + 1) * log_freq, float(v)) for i, v in enumerate(values)]
+def losses(log: Path | str, log_freq: int, first_step: int = 0) -> list[tuple[int, float]]:
+    """(step, loss) of each line of a training log (a path, or its text) that started after step
+    ``first_step`` (LeRobot prints steps >= 1000 as "1K", so count lines)."""
+    text = log.read_text() if isinstance(log, Path) else log
+    values = re.findall(r"step:\S+ smpl:\S+ .*?loss:([0-9.]+)", text)
+    return [(first_step + (i + 1) * log_freq, float(v)) for i, v in enumerate(values)]
 
 
 def frame_sheet(videos: Path, size: int = 140):

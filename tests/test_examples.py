@@ -296,6 +296,23 @@ def test_rt1_data_contract_and_load_pretrained(tmp_path):
     assert "11-d actions" in loaded and "step 1: action" in loaded
 
 
+def test_metaworld_loss_curve_over_resumed_legs(tmp_path):
+    # each leg counts from the checkpoint it resumed; what a stopped leg logged after that checkpoint is
+    # dropped (trained again); a first log holding appended legs (older runs) counts only its own lines
+    sys.path.insert(0, str(EXAMPLES))
+    from metaworld_multitask import training_losses
+
+    def log(*values):
+        return "".join(f"\rstep:1K smpl:2K ep:0 epch:0.01 loss:{v} grdn:1.0 lr:1e-4\n" for v in values)
+
+    (tmp_path / "act_train.log").write_text(log(1.0, 0.9, 0.8) + "INFO Resuming data order\n" + log(7.0, 7.0))
+    (tmp_path / "act_train_resume_50.log").write_text("INFO Resuming data order\n" + log(0.7, 0.6, 0.5))
+    (tmp_path / "act_train_resume_100.log").write_text(log(0.4, 0.3))
+    (tmp_path / "act_1_train_resume_25.log").write_text(log(9.0))  # another run's leg is not joined
+    assert training_losses(tmp_path / "act", 25) == [(25, 1.0), (50, 0.9), (75, 0.7), (100, 0.6), (125, 0.4),
+                                                     (150, 0.3)]
+
+
 def test_metaworld_results_pending_and_skipped(tmp_path, monkeypatch):
     # a study stopped half-way (and without ACT / Diffusion): unfinished cells say so, no "nan", no empty legend
     sys.path.insert(0, str(EXAMPLES))
