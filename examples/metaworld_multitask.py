@@ -146,6 +146,8 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
         return wall
     if out.exists():  # a run stopped before its first checkpoint: start it again
         shutil.rmtree(out)
+    for stale in out.parent.glob(f"{out.name}_train_resume_*.log"):  # legs of a run no longer there
+        stale.unlink()
     args = [*POLICIES[policy]["train"](config, size), f"--dataset.repo_id=local/{dataset.name}",
             f"--dataset.root={dataset}", "--dataset.video_backend=pyav", "--policy.device=cpu",
             "--policy.push_to_hub=false", "--num_workers=1", f"--steps={steps}", f"--batch_size={batch_size}",

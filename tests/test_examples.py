@@ -116,7 +116,11 @@ def test_metaworld_scaling_stage_alone(tmp_path, monkeypatch, capsys):
              "wall_s": {"record": 1.0, "train": {}, "eval": {}}}
     write_results(study, tmp_path / "res")
     before_scaling = json.loads((tmp_path / "res/results.json").read_text())
+    stale = tmp_path / "mw/scaling_reach-v3_runs/demos_1_train_resume_7.log"  # a leg of a run no longer there
+    stale.parent.mkdir(parents=True, exist_ok=True)
+    stale.write_text("step:1K smpl:2K loss:9.0\n")
     study_in_process(monkeypatch, capsys, *alone_args)
+    assert not stale.exists()
     alone = json.loads((tmp_path / "res/results.json").read_text())
     assert not (tmp_path / "mw/dataset").exists() and set(alone["scaling"]["runs"]) == {"1"}
     assert {k: v for k, v in alone.items() if k != "scaling"} == before_scaling
