@@ -94,18 +94,28 @@ def trained_use_amp(checkpoint: Path) -> bool:
 
 def trained_steps(out: Path) -> int:
     """Steps of the newest checkpoint under ``out`` (0 when there is none)."""
-    state = out / "checkpoints/last/training_state/training_step.json"
-    return json.loads(state.read_text())["step"] if state.exists() else 0
+    return checkpoint_step(out / "checkpoints/last/pretrained_model") or 0
+
+
+def checkpoint_step(checkpoint: Path) -> int | None:
+    """Training step of a ``lerobot-train`` checkpoint (its ``pretrained_model`` folder); None without one."""
+    state = checkpoint.parent / "training_state/training_step.json"
+    return json.loads(state.read_text())["step"] if state.exists() else None
+
+
+def leg_log_name(out: Path, step: int | str = "*") -> str:
+    """Name of the log of the training in ``out`` resumed from ``step`` ("*": a glob of all its resumed legs)."""
+    return f"{out.name}_train_resume_{step}.log"
 
 
 def training_losses(out: Path, log_freq: int) -> list[tuple[int, float]]:
     """(step, loss) of the training in ``out`` over all its legs: the first leg's log and one log per
-    resumed leg (``<name>_train_resume_<step>.log``), each leg counted from the checkpoint it resumed;
+    resumed leg (``leg_logs``), each leg counted from the checkpoint it resumed;
     what a leg logged after the checkpoint that the next leg resumed from was trained again and is dropped."""
     first = (out.parent / f"{out.name}_train.log").read_text()
     first = first.split("Resuming data order")[0]  # older runs appended their resumed legs to the first log
     legs = sorted((int(log.stem.rsplit("_", 1)[1]), log.read_text())
-                  for log in out.parent.glob(f"{out.name}_train_resume_*.log"))
+                  for log in out.parent.glob(leg_log_name(out)))
     legs = [(0, first), *legs]
     ends = [start for start, _ in legs[1:]] + [None]
     return [(step, loss) for (start, text), end in zip(legs, ends, strict=True)
@@ -138,7 +148,7 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
             saved = (out / "checkpoints/last/training_state/training_step.json").resolve().stat().st_mtime
             previous = leg_start.get("before", 0.0) + max(0.0, saved - leg_start["time"])
         started.write_text(json.dumps({"time": time.time(), "before": previous}))
-        leg = out.parent / f"{out.name}_train_resume_{done}.log"
+        leg = out.parent / leg_log_name(out, done)
         config = out / "checkpoints/last/pretrained_model/train_config.json"
         wall = previous + cli("lerobot-train", f"--config_path={config}", "--resume=true", f"--steps={steps}",
                               f"--save_freq={save_freq}", log=leg, echo=True)
@@ -146,7 +156,7 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
         return wall
     if out.exists():  # a run stopped before its first checkpoint: start it again
         shutil.rmtree(out)
-    for stale in out.parent.glob(f"{out.name}_train_resume_*.log"):  # legs of a run no longer there
+    for stale in out.parent.glob(leg_log_name(out)):  # legs of a run no longer there
         stale.unlink()
     args = [*POLICIES[policy]["train"](config, size), f"--dataset.repo_id=local/{dataset.name}",
             f"--dataset.root={dataset}", "--dataset.video_backend=pyav", "--policy.device=cpu",
@@ -170,11 +180,18 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: i
     stops when it is solved; the seeds and success rate are the same either way. Videos in ``out/videos``.
     A finished evaluation of fewer episodes is extended, not redone: the missing seeds run into
     ``out_from<first seed>`` and the episodes join in seed order (one of more episodes than asked is an
-    error). ``run=False`` only reads a finished evaluation (None when there is none).
+    error). An evaluation of another training step of the checkpoint (a run continued to a longer
+    schedule) is done again. ``run=False`` only reads a finished evaluation (None when there is none).
     """
+    step = checkpoint_step(checkpoint)
     successes, wall_s, part, first = [], 0.0, out, EVAL_SEED
     while len(successes) < episodes:
         info_file = part / "eval_info.json"
+        # (evaluations from before the step was recorded count as of this step: their folders name it)
+        if info_file.exists() and json.loads((part / "wall_s.json").read_text()).get("train_step", step) != step:
+            if not run:
+                return None
+            shutil.rmtree(part)  # of an earlier checkpoint
         if not info_file.exists():
             if not run:
                 return None
@@ -187,7 +204,7 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: i
                 f"--max-episode-steps={max_steps}", f"--policy.path={checkpoint}", "--policy.device=cpu", *setting,
                 "--env.type=metaworld", f"--env.task={task}", f"--eval.n_episodes={episodes - len(successes)}",
                 "--eval.batch_size=1", f"--seed={first}", f"--output_dir={part}", log=part.parent / f"{part.name}.log")
-            (part / "wall_s.json").write_text(json.dumps({"wall_s": round(time.time() - start, 1)}))
+            (part / "wall_s.json").write_text(json.dumps({"wall_s": round(time.time() - start, 1), "train_step": step}))
         info = json.loads(info_file.read_text())
         done = [bool(s) for task_info in info["per_task"] for s in task_info["metrics"]["successes"]]
         if len(successes) + len(done) > episodes:
@@ -199,7 +216,7 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: i
         part = out.parent / f"{out.name}_from{first}"
     return {"success": sum(successes) / len(successes), "episodes": len(successes),
             "seeds": list(range(EVAL_SEED, EVAL_SEED + len(successes))), "successes": successes,
-            "max_steps": max_steps, "wall_s": round(wall_s, 1)}
+            "max_steps": max_steps, "wall_s": round(wall_s, 1), "train_step": step}
 
 
 def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int], max_steps: int, size: int,
@@ -342,10 +359,14 @@ def write_results(results: dict, results_dir: Path) -> None:
         size = scaling["recording"]["size"]
         lines += ["", f"Data scaling, RT-1 on `{scaling['task']}` alone, {size}x{size} frames, {scaling['steps']} "
                       f"steps{trained}: {points}."]
+    def so_far(name: str, setting: str) -> str:  # an evaluation still running reports the tasks done
+        done = len(results["policies"].get(name, {}).get("eval", {}).get(setting, {}))
+        return f" ({done} of {len(tasks)} tasks so far)" if done < len(tasks) else ""
+
     walls = results["wall_s"]
     parts = [f"recording {walls['record'] / 60:.1f} min"] + [
         f"{POLICIES[n]['label']} training {w / 60:.1f} min" for n, w in walls.get("train", {}).items()] + [
-        f"{label} evaluation {walls['eval'][f'{n}/{s}'] / 60:.1f} min" for n, s, label in cols
+        f"{label} evaluation {walls['eval'][f'{n}/{s}'] / 60:.1f} min{so_far(n, s)}" for n, s, label in cols
         if f"{n}/{s}" in walls.get("eval", {})]
     lines += ["", f"Training: {results['steps']} steps, batch {results['batch_size']}, seed {results['seed']}. "
               "Wall time (2 CPU cores): " + ", ".join(parts) + "."]

@@ -125,7 +125,7 @@ def test_metaworld_scaling_stage_alone(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "mw/dataset").exists() and set(alone["scaling"]["runs"]) == {"1"}
     assert {k: v for k, v in alone.items() if k != "scaling"} == before_scaling
     point = alone["scaling"]["runs"]["1"]
-    assert point["demos"] == 1 and point["episodes"] == 1 and point["seeds"] == [10_000]
+    assert point["demos"] == 1 and point["episodes"] == 1 and point["seeds"] == [10_000] and point["train_step"] == 2
     demos = tmp_path / "mw/scaling_reach-v3_runs/demos_1"
     trained = json.loads((demos / "checkpoints/last/pretrained_model/train_config.json").read_text())
     assert trained["dataset"]["episodes"] == [0]  # the first N demonstrations of the scaling recording
@@ -164,9 +164,12 @@ def test_metaworld_scaling_stage_alone(tmp_path, monkeypatch, capsys):
     assert json.loads((tmp_path / "res/results.json").read_text())["scaling"]["runs"]["1"] == extended
     # stopped again, after a checkpoint of the resumed leg: the pause before that leg is not training time
     (demos / "wall_s.json").unlink()
-    study_in_process(monkeypatch, capsys, *alone_args, "--scaling-steps=3")
+    longer_schedule = study_in_process(monkeypatch, capsys, *alone_args, "--scaling-steps=3")
     until_second_stop = json.loads((demos / "wall_s.json").read_text())["legs"][0]
     assert first_leg < until_second_stop < first_leg + second_leg + 1
+    # the step-2 evaluation is not reported as the step-3 model's: it runs again
+    assert "--seed=10000" in longer_schedule
+    assert json.loads((tmp_path / "res/results.json").read_text())["scaling"]["runs"]["1"]["train_step"] == 3
 
 
 def test_quickstart_main_job(tmp_path):
@@ -336,12 +339,13 @@ def test_metaworld_results_pending_and_skipped(tmp_path, monkeypatch):
     assert "| task | instruction | demonstrations | RT-1 |\n" in table and "ACT" not in table and "nan" not in table
     assert "| reach-v3 | Reach a goal position | 20 (1 skipped) | 1/2 |" in table
     assert "| push-v3 | Push the puck to a goal | - | not run yet |" in table
-    assert "| **mean** | | | - |" in table and "RT-1 evaluation 0.5 min" in table
+    assert "| **mean** | | | - |" in table and "RT-1 evaluation 0.5 min (1 of 2 tasks so far)" in table
     written = json.loads((tmp_path / "res/results.json").read_text())
     assert written["policies"]["rt1"]["mean_success"] == {"default": None}
     results["policies"]["rt1"]["eval"]["default"]["push-v3"] = {"success": 1.0, "episodes": 2, "wall_s": 30}
     write_results(results, tmp_path / "res")
     assert "| **mean** | | | **75%** |" in (tmp_path / "res/results.md").read_text()
+    assert "RT-1 evaluation 0.5 min." in (tmp_path / "res/results.md").read_text()  # both tasks: no "so far"
     assert (tmp_path / "res/results.png").stat().st_size > 1000
     # ACT trained, not evaluated: its cells say so, and the success plot has no bars or legend entry for it
     from matplotlib.figure import Figure
