@@ -110,7 +110,7 @@ def leg_log_name(out: Path, step: int | str = "*") -> str:
 
 def training_losses(out: Path, log_freq: int) -> list[tuple[int, float]]:
     """(step, loss) of the training in ``out`` over all its legs: the first leg's log and one log per
-    resumed leg (``leg_logs``), each leg counted from the checkpoint it resumed;
+    resumed leg (``leg_log_name``), each leg counted from the checkpoint it resumed;
     what a leg logged after the checkpoint that the next leg resumed from was trained again and is dropped."""
     first = (out.parent / f"{out.name}_train.log").read_text()
     first = first.split("Resuming data order")[0]  # older runs appended their resumed legs to the first log
@@ -187,7 +187,7 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: i
     successes, wall_s, part, first = [], 0.0, out, EVAL_SEED
     while len(successes) < episodes:
         info_file = part / "eval_info.json"
-        # (evaluations from before the step was recorded count as of this step: their folders name it)
+        # (a part written before evaluations recorded their step counts as of this one)
         if info_file.exists() and json.loads((part / "wall_s.json").read_text()).get("train_step", step) != step:
             if not run:
                 return None
@@ -359,6 +359,7 @@ def write_results(results: dict, results_dir: Path) -> None:
         size = scaling["recording"]["size"]
         lines += ["", f"Data scaling, RT-1 on `{scaling['task']}` alone, {size}x{size} frames, {scaling['steps']} "
                       f"steps{trained}: {points}."]
+
     def so_far(name: str, setting: str) -> str:  # an evaluation still running reports the tasks done
         done = len(results["policies"].get(name, {}).get("eval", {}).get(setting, {}))
         return f" ({done} of {len(tasks)} tasks so far)" if done < len(tasks) else ""
