@@ -310,10 +310,11 @@ def _agreement(policy: RT1Policy, steps: int, device: str, hw) -> dict:
     return {"steps": steps, "fp32": times["fp32"], "bf16": times["bf16"], "token_agreement": round(agree, 4)}
 
 
-def _allocator_child(keep: bool, steps: int, batch_size: int) -> None:
-    """In a fresh process: time ``steps`` CPU-sized training steps with or without ``cpu_keep_freed_memory``
-    and print their times and page faults as JSON (the setting is process-wide, hence a child each)."""
-    config = _copy(_config("cpu", 4, MW_HW, **METAWORLD_CPU), cpu_keep_freed_memory=keep)
+def _train_child(overrides: dict, steps: int, batch_size: int) -> None:
+    """In a fresh process: time ``steps`` CPU-sized fp32 training steps of ``metaworld_cpu.json``'s model
+    with the config ``overrides`` and print their times and page faults as JSON (the allocator setting is
+    process-wide, hence a child for each variant)."""
+    config = _copy(_config("cpu", 4, MW_HW, **METAWORLD_CPU), **overrides)
     step, _ = _train_setup(config, batch_size, "cpu", MW_HW)
     step()
     step()
@@ -336,15 +337,15 @@ def _child_json(code: str, *args: str, env: dict | None = None) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def _allocator_compare(rounds: int, steps: int, batch_size: int = 16) -> dict:
-    """The CPU-sized fp32 step with glibc's default malloc settings and with ``cpu_keep_freed_memory``,
-    each in its own child process, the two alternated ``rounds`` times (same machine load for both)."""
-    runs = {"glibc_default": [], "keep_freed_memory": []}
+def _children_compare(variants: dict[str, dict], rounds: int, steps: int, batch_size: int = 16) -> dict:
+    """The CPU-sized fp32 step of each variant (config overrides) in its own child process, the
+    variants alternated ``rounds`` times (the same machine load for all); speed-ups against the first."""
+    runs = {name: [] for name in variants}
+    code = ("import json, sys; from lerobot_rt1.benchmark import _train_child; "
+            f"_train_child(json.loads(sys.argv[1]), {steps}, {batch_size})")
     for _ in range(rounds):
-        for name, keep in (("glibc_default", False), ("keep_freed_memory", True)):
-            code = ("from lerobot_rt1.benchmark import _allocator_child; "
-                    f"_allocator_child({keep}, {steps}, {batch_size})")
-            runs[name].append(_child_json(code))
+        for name, overrides in variants.items():
+            runs[name].append(_child_json(code, json.dumps(overrides)))
     rows = {}
     for name, results in runs.items():
         times = [t for r in results for t in r["step_ms"]]
@@ -353,8 +354,15 @@ def _allocator_compare(rounds: int, steps: int, batch_size: int = 16) -> dict:
                       "page_faults_per_step": int(statistics.median(faults)), "steps": len(times),
                       "in_effect": all(r["in_effect"] for r in results),
                       "peak_rss_mb": round(max(r["rss_mb"] for r in results), 1)}
-    speedup = rows["glibc_default"]["step_ms"] / rows["keep_freed_memory"]["step_ms"]
-    return {"batch_size": batch_size, "precision": "fp32", **rows, "speedup": round(speedup, 2)}
+    base = rows[next(iter(variants))]["step_ms"]
+    for name in variants:
+        rows[name]["speedup"] = round(base / rows[name]["step_ms"], 2)
+    return {"batch_size": batch_size, "precision": "fp32", **rows}
+
+
+# The CPU step's speed-ups, each a config field on by default: off, they give the step as it was first
+# measured (glibc's malloc settings, torch's default Adam, oneDNN's depthwise weight gradients).
+SPEEDUPS_OFF = {"cpu_keep_freed_memory": False, "optimizer_fused": False, "cpu_depthwise_tap_grad": False}
 
 
 def _compile_child(device: str, overrides: dict, action_dim: int, batch_size: int, steps: int) -> None:
@@ -480,12 +488,17 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
         mw_variants = {"fp32": mw, "bf16_amp": _copy(mw, use_amp=True)}
         if compile_rows:
             mw_variants["fp32_compiled"] = _copy(mw, use_compile=True)
-            mw_variants["bf16_amp_compiled"] = _copy(mw, use_compile=True, use_amp=True)
+            if device != "cpu" or result["machine"]["native_bf16"]:  # (emulated bf16 is several times slower)
+                mw_variants["bf16_amp_compiled"] = _copy(mw, use_compile=True, use_amp=True)
         rows = result["train_metaworld_cpu"] = _train_compare(mw_variants, 16, train_repeats * 3, device, MW_HW)
         if compile_rows:
             rows["compile_cache"] = _compile_cache_compare(device, METAWORLD_CPU, 4)
         if device == "cpu":
-            rows["allocator"] = _allocator_compare(2, train_repeats * 2)
+            rows["allocator"] = _children_compare(
+                {"glibc_default": {"cpu_keep_freed_memory": False}, "keep_freed_memory": {}}, 2, train_repeats * 2)
+            rows["depthwise_tap_grad"] = _train_compare(
+                {"onednn": _copy(mw, cpu_depthwise_tap_grad=False), "taps": mw}, 16, train_repeats * 3, device, MW_HW)
+            rows["all_speedups"] = _children_compare({"none": SPEEDUPS_OFF, "defaults": {}}, 3, train_repeats * 2)
         rows["optimizer"] = _train_compare({"default": _copy(mw, optimizer_fused=False), "fused": mw}, 16,
                                            train_repeats * 3, device, MW_HW)
         rows["loss_curve"] = _loss_curve_match(mw, 16, 20, device, MW_HW)
@@ -560,12 +573,22 @@ def markdown_table(result: dict) -> str:
         rows += _train_rows("`metaworld_cpu.json`", mw)
         if "allocator" in mw:
             alloc = mw["allocator"]
+            speedup = alloc["keep_freed_memory"].get("speedup", alloc.get("speedup"))  # (older results: one level up)
             rows.append(("  fp32 step, glibc's default malloc / `cpu_keep_freed_memory` (separate processes)",
                          f"{alloc['glibc_default']['step_ms']} / {alloc['keep_freed_memory']['step_ms']} ms "
-                         f"({alloc['speedup']}x); page faults per step "
+                         f"({speedup}x); page faults per step "
                          f"{alloc['glibc_default']['page_faults_per_step']:,} / "
                          f"{alloc['keep_freed_memory']['page_faults_per_step']:,}; peak RSS "
                          f"{alloc['glibc_default']['peak_rss_mb']} / {alloc['keep_freed_memory']['peak_rss_mb']} MB"))
+        if "depthwise_tap_grad" in mw:
+            taps = mw["depthwise_tap_grad"]
+            rows.append(("  fp32 step, oneDNN's / tap-by-tap depthwise weight gradient (`cpu_depthwise_tap_grad`)",
+                         f"{taps['onednn']['step_ms']} / {taps['taps']['step_ms']} ms ({taps['taps']['speedup']}x)"))
+        if "all_speedups" in mw:
+            both = mw["all_speedups"]
+            rows.append(("  fp32 step, the speed-ups off / on (allocator, fused Adam, tap grad; separate processes)",
+                         f"{both['none']['step_ms']} / {both['defaults']['step_ms']} ms "
+                         f"(**{both['defaults']['speedup']}x**)"))
         if "compile_cache" in mw:
             cc = mw["compile_cache"]
             rows.append(("  compiled fp32 step in a new process: first step, empty / warm inductor cache",

@@ -91,6 +91,11 @@ class RT1Config(PreTrainedConfig):
             policy is built; ``cpu_memory.py``). A training step then stops paying page faults for
             fresh pages: 1.25x faster in fp32 at ``configs/metaworld_cpu.json``'s shapes. The process keeps its
             peak memory resident. No effect on CUDA or without glibc.
+        cpu_depthwise_tap_grad: on a CPU, a training step computes the weight gradient of a depthwise
+            conv whose 5x5 kernel is larger than its feature map (EfficientNet's 5x5 stage on 3x3 maps,
+            from frames of ~128 px or less) as k*k multiply-sums over the batch instead of with
+            oneDNN's kernel, which is ~10x slower for that case; the same gradient up to float rounding.
+            No effect on CUDA, at inference, or where no kernel overhangs its map (RT-1's 300x300).
 
     Mixed precision: LeRobot's ``use_amp`` switch trains under bfloat16 autocast, on a CPU and on CUDA
     (``dtype`` below tells LeRobot which); the loss is computed in float32.
@@ -144,6 +149,7 @@ class RT1Config(PreTrainedConfig):
     use_compile: bool = False
     compile_backend: str = "inductor"
     cpu_keep_freed_memory: bool = True
+    cpu_depthwise_tap_grad: bool = True
 
     def __post_init__(self):
         super().__post_init__()

@@ -30,8 +30,43 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 PADDING_MODES = ("tf_same", "symmetric")
 
 
+class _DepthwiseConvTapGrad(torch.autograd.Function):
+    """A stride-1 depthwise conv whose weight gradient is summed tap by tap.
+
+    The forward and the input gradient are oneDNN's; the weight gradient of tap (i, j) is
+    ``sum_{n, h, w} x_pad[n, c, h + i, w + j] * grad[n, c, h, w]``, k*k multiply-sums over the batch.
+    Where the kernel is larger than the feature map (EfficientNet's 5x5 stage on 3x3 maps, from
+    96x96 frames), oneDNN's CPU weight-gradient kernel takes dozens of times the conv's forward and
+    ~10x this sum (``python -m lerobot_rt1.benchmark`` measures the training step with and without).
+    """
+
+    @staticmethod
+    def forward(ctx, x: Tensor, weight: Tensor, bias: Tensor | None, padding: tuple[int, int]) -> Tensor:
+        ctx.save_for_backward(x, weight)
+        ctx.padding, ctx.has_bias = padding, bias is not None
+        return F.conv2d(x, weight, bias, padding=padding, groups=weight.shape[0])
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad: Tensor):
+        x, weight = ctx.saved_tensors
+        (ph, pw), (kh, kw), (ho, wo) = ctx.padding, weight.shape[-2:], grad.shape[-2:]
+        grad_x = grad_w = grad_b = None
+        if ctx.needs_input_grad[0]:
+            grad_x = torch.ops.aten.convolution_backward(
+                grad, x, weight, None, (1, 1), ctx.padding, (1, 1), False, (0, 0), weight.shape[0],
+                (True, False, False))[0]
+        if ctx.needs_input_grad[1]:
+            padded = F.pad(x, (pw, pw, ph, ph))
+            taps = [(padded[:, :, i : i + ho, j : j + wo] * grad).sum((0, 2, 3)) for i in range(kh) for j in range(kw)]
+            grad_w = torch.stack(taps, dim=1).view_as(weight)
+        if ctx.has_bias and ctx.needs_input_grad[2]:
+            grad_b = grad.sum((0, 2, 3))
+        return grad_x, grad_w, grad_b, None
+
+
 class RT1Conv2d(nn.Conv2d):
-    """torchvision's conv with two switches, set where the backbone is built.
+    """torchvision's conv with three switches, set where the backbone is built.
 
     ``tf_same``: Keras' size-agnostic stride-2 "same" padding, ``k//2 - 1`` before and ``k//2`` after
     (RT-1's 9x9 grid at 300x300).
@@ -40,12 +75,19 @@ class RT1Conv2d(nn.Conv2d):
     conv in float32 and hand a bfloat16 result on. Meant for depthwise convs with 5x5 kernels or
     stride 2: oneDNN's bfloat16 kernels for those are 2-5x slower than its float32 ones (backward
     above all), which made bf16 training slower than fp32; every other layer gains from bf16.
+
+    ``cpu_tap_grad``: a stride-1 depthwise conv computes, on a CPU, with gradients and where its
+    kernel is larger than its input map, its weight gradient tap by tap (``_DepthwiseConvTapGrad``):
+    the same gradient up to float rounding, 2-10x faster than oneDNN's kernel for that case (at a map
+    as large as the kernel, the two are even).
     """
 
-    def __init__(self, *args, tf_same: bool = False, float32_on_cpu_autocast: bool = False, **kwargs):
+    def __init__(self, *args, tf_same: bool = False, float32_on_cpu_autocast: bool = False,
+                 cpu_tap_grad: bool = False, **kwargs):
         super().__init__(*args, **kwargs)
         self.tf_same = tf_same
         self.float32_on_cpu_autocast = float32_on_cpu_autocast
+        self.cpu_tap_grad = cpu_tap_grad
 
     def forward(self, x: Tensor) -> Tensor:
         if self.tf_same:
@@ -54,21 +96,30 @@ class RT1Conv2d(nn.Conv2d):
         if self.float32_on_cpu_autocast and x.device.type == "cpu" and torch.is_autocast_enabled("cpu"):
             dtype = torch.get_autocast_dtype("cpu")
             with torch.autocast("cpu", enabled=False):
-                return super().forward(x.float()).to(dtype)
+                return self._conv(x.float()).to(dtype)
+        return self._conv(x)
+
+    def _conv(self, x: Tensor) -> Tensor:
+        overhangs = any(k > size for k, size in zip(self.kernel_size, x.shape[-2:], strict=True))
+        if (self.cpu_tap_grad and overhangs and x.device.type == "cpu" and torch.is_grad_enabled()
+                and self.weight.requires_grad and not torch.is_autocast_enabled("cpu")):
+            return _DepthwiseConvTapGrad.apply(x, self.weight, self.bias, self.padding)
         return super().forward(x)
 
 
-def _adapt_convs(module: nn.Module, tf_same: bool) -> None:
+def _adapt_convs(module: nn.Module, tf_same: bool, cpu_tap_grad: bool) -> None:
     """Swap, in place and sharing the weights, every stride-2 conv for a ``tf_same`` RT1Conv2d (when
-    asked) and every depthwise conv with a kernel above 3 or stride 2 for a float32-on-CPU-autocast one."""
+    asked), every depthwise conv with a kernel above 3 or stride 2 for a float32-on-CPU-autocast one,
+    and every stride-1 depthwise conv for a ``cpu_tap_grad`` one (when asked)."""
     for name, child in module.named_children():
         if not isinstance(child, nn.Conv2d):
-            _adapt_convs(child, tf_same)
+            _adapt_convs(child, tf_same, cpu_tap_grad)
             continue
         strided = child.stride == (2, 2)
         depthwise = child.groups > 1 and child.groups == child.in_channels
         slow_in_bf16 = depthwise and (strided or max(child.kernel_size) > 3)
-        if not ((tf_same and strided) or slow_in_bf16):
+        tap_grad = cpu_tap_grad and depthwise and child.stride == child.dilation == (1, 1)
+        if not ((tf_same and strided) or slow_in_bf16 or tap_grad):
             continue
         conv = RT1Conv2d(
             child.in_channels,
@@ -81,6 +132,7 @@ def _adapt_convs(module: nn.Module, tf_same: bool) -> None:
             device=child.weight.device,
             tf_same=tf_same and strided,
             float32_on_cpu_autocast=slow_in_bf16,
+            cpu_tap_grad=tap_grad,
         )
         conv.weight = child.weight
         conv.bias = child.bias
@@ -128,6 +180,8 @@ class FiLMEfficientNet(nn.Module):
         use_film: if False, no FiLM layers are built and the context is ignored.
         stochastic_depth: per-block drop probability of the MBConv residual branches in training
             (0.2 in both torchvision and the Keras EfficientNet RT-1 builds on).
+        cpu_tap_grad: on a CPU, a depthwise conv whose kernel is larger than its feature map sums
+            its weight gradient tap by tap (``RT1Conv2d``).
     """
 
     def __init__(
@@ -140,12 +194,13 @@ class FiLMEfficientNet(nn.Module):
         padding: str = "tf_same",
         use_film: bool = True,
         stochastic_depth: float = 0.2,
+        cpu_tap_grad: bool = True,
     ):
         super().__init__()
         if padding not in PADDING_MODES:
             raise ValueError(f"Unknown backbone padding {padding!r}; expected one of {PADDING_MODES}.")
         features = build_efficientnet(backbone, weights, stochastic_depth)
-        _adapt_convs(features, tf_same=padding == "tf_same")
+        _adapt_convs(features, tf_same=padding == "tf_same", cpu_tap_grad=cpu_tap_grad)
         self.image_size = tuple(image_size)
         self.use_film = use_film
         self.stem = features[0]

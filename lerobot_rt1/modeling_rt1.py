@@ -67,6 +67,7 @@ class RT1(nn.Module):
             padding=config.backbone_padding,
             use_film=config.use_film,
             stochastic_depth=config.backbone_stochastic_depth,
+            cpu_tap_grad=config.cpu_depthwise_tap_grad,
         )
         self.token_learner = (
             TokenLearner(config.dim_model, config.num_image_tokens, config.token_learner_hidden_dim)

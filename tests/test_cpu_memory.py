@@ -18,12 +18,13 @@ def test_keep_freed_memory_is_a_saved_default(tmp_path):
 def test_keep_freed_memory_removes_the_page_faults_of_each_training_step():
     # each variant in its own process (the mallopt settings are process-wide), CPU-sized RT-1 at the
     # benchmark's batch 16 (at batch 4 glibc's own threshold sometimes settles and the faults vanish)
-    rows = bench._allocator_compare(rounds=1, steps=2, batch_size=16)
+    rows = bench._children_compare({"glibc_default": {"cpu_keep_freed_memory": False}, "keep_freed_memory": {}},
+                                   rounds=1, steps=2, batch_size=16)
     default, keep = rows["glibc_default"], rows["keep_freed_memory"]
     assert not default["in_effect"] and keep["in_effect"]
     assert default["page_faults_per_step"] > 5_000, default  # glibc hands the step's memory back each time
     assert keep["page_faults_per_step"] < default["page_faults_per_step"] / 10, rows
-    assert default["step_ms"] > 0 and keep["step_ms"] > 0 and rows["speedup"] > 0
+    assert default["step_ms"] > 0 and keep["step_ms"] > 0 and keep["speedup"] > 0
 
 
 def test_markdown_table_of_one_section():

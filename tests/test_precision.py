@@ -31,8 +31,9 @@ def test_slow_bf16_depthwise_convs_run_in_float32_under_cpu_autocast():
     flagged = [m for m in encoder.modules() if isinstance(m, RT1Conv2d) and m.float32_on_cpu_autocast]
     assert flagged and all(m.groups == m.in_channels > 1 for m in flagged)
     assert all(m.stride == (2, 2) or max(m.kernel_size) > 3 for m in flagged)
-    plain_depthwise = [m for m in encoder.modules() if type(m) is torch.nn.Conv2d and m.groups > 1]
-    assert plain_depthwise and all(max(m.kernel_size) == 3 and m.stride == (1, 1) for m in plain_depthwise)
+    depthwise = [m for m in encoder.modules() if isinstance(m, torch.nn.Conv2d) and m.groups > 1]
+    kept = [m for m in depthwise if not getattr(m, "float32_on_cpu_autocast", False)]
+    assert kept and all(max(m.kernel_size) == 3 and m.stride == (1, 1) for m in kept)
     conv = flagged[0]
     x = torch.randn(2, conv.in_channels, 9, 9)
     with torch.autocast("cpu", dtype=torch.bfloat16):
