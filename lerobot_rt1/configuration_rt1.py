@@ -81,9 +81,9 @@ class RT1Config(PreTrainedConfig):
             default implementation.
         use_compile: ``torch.compile`` the image encoder, TokenLearner and transformer, for training and
             ``select_action``. Off by default: on a CPU the first process on a machine compiles for
-            minutes (a 2-core Xeon: 443 s, then a 1.16x faster step; an AMX CPU: no faster), later ones
-            ~30 s, reading inductor's on-disk cache (``python -m lerobot_rt1.benchmark --compile``
-            measures all three).
+            minutes (a 2-core Xeon: 443 s, then a 1.16x faster step; an AMX CPU and a 2-core AMD EPYC:
+            139-262 s, then no faster), later ones ~30 s, reading inductor's on-disk cache
+            (``python -m lerobot_rt1.benchmark --compile`` measures all three).
         compile_backend: the ``torch.compile`` backend (``inductor``; ``aot_eager`` and ``eager`` only
             trace: quick, for tests).
         cpu_keep_freed_memory: on a CPU, keep freed memory in the process instead of handing it back to

@@ -118,7 +118,8 @@ def _adapt_convs(module: nn.Module, tf_same: bool, cpu_tap_grad: bool) -> None:
         strided = child.stride == (2, 2)
         depthwise = child.groups > 1 and child.groups == child.in_channels
         slow_in_bf16 = depthwise and (strided or max(child.kernel_size) > 3)
-        tap_grad = cpu_tap_grad and depthwise and child.stride == child.dilation == (1, 1)
+        tap_grad = (cpu_tap_grad and depthwise and child.out_channels == child.in_channels
+                    and child.stride == child.dilation == (1, 1) and child.padding_mode == "zeros")
         if not ((tf_same and strided) or slow_in_bf16 or tap_grad):
             continue
         conv = RT1Conv2d(

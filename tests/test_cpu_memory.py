@@ -33,5 +33,8 @@ def test_markdown_table_of_one_section():
     part = bench.markdown_table(json.loads((results / "benchmark_cpu_train.json").read_text()))
     assert part.startswith("RT-1 on cpu") and "glibc's default malloc" in part and "select_action" not in part
     assert "torch's default Adam / fused Adam" in part
+    amd = bench.markdown_table(json.loads((results / "benchmark_cpu_train_amd.json").read_text()))
+    assert "tap-by-tap depthwise weight gradient" in amd and "the speed-ups off / on" in amd
+    assert "(1.22x); page faults" in amd  # the allocator row of the newer layout (speed-up per variant)
     full = bench.markdown_table(json.loads((results / "benchmark_cpu.json").read_text()))
     assert full.startswith("Full-size RT-1") and "`select_action` p50" in full and "full size, batch 2" in full
