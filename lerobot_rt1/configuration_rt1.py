@@ -93,7 +93,7 @@ class RT1Config(PreTrainedConfig):
             peak memory resident. No effect on CUDA or without glibc.
         cpu_depthwise_tap_grad: on a CPU, a training step computes the weight gradient of a depthwise
             conv whose 5x5 kernel is larger than its feature map (EfficientNet's 5x5 stage on 3x3 maps,
-            from frames of ~128 px or less) as k*k multiply-sums over the batch instead of with
+            from frames below 160 px) as k*k multiply-sums over the batch instead of with
             oneDNN's kernel, which is ~10x slower for that case; the same gradient up to float rounding.
             No effect on CUDA, at inference, or where no kernel overhangs its map (RT-1's 300x300).
 

@@ -132,7 +132,6 @@ def test_encoder_gradients_with_and_without_depthwise_tap_grad(amp):
     torch.manual_seed(0)
     kwargs = dict(backbone="efficientnet_b0", out_dim=16, image_size=(96, 96), stochastic_depth=0.0)
     taps, onednn = FiLMEfficientNet(**kwargs, cpu_tap_grad=True), FiLMEfficientNet(**kwargs, cpu_tap_grad=False)
-    onednn.load_state_dict(taps.state_dict())
     for film in taps.films:  # conditioned, so FiLM's gradients are not zero
         torch.nn.init.normal_(film.mult.weight, std=0.01)
     onednn.load_state_dict(taps.state_dict())
