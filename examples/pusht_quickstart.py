@@ -14,23 +14,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
-import sys
 import time
 from pathlib import Path
 
 from record_pusht_demos import record
 
-from lerobot_rt1 import scheduling
+from lerobot_rt1.scheduling import lerobot_command
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def run(cmd: list[str]) -> None:
-    print("\n$ " + " ".join(cmd), flush=True)
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    scheduling.run(cmd, check=True, env=env)  # at the normal class, whatever the recorder left
 
 
 def main() -> None:
@@ -48,26 +40,26 @@ def main() -> None:
         print(f"Removing the previous quickstart run in {out}")
         shutil.rmtree(out)
     out.mkdir(parents=True)
-    bin_dir = Path(sys.executable).parent
     start = time.time()
 
     print(f"[1/3] Recording {args.episodes} scripted PushT episodes", flush=True)
     record(out / "dataset", args.episodes, args.max_steps, seed=0)
 
     print(f"[2/3] Training RT-1 for {args.steps} steps with lerobot-train", flush=True)
-    run([
-        str(bin_dir / "lerobot-train"),
+    lerobot_command(
+        "lerobot-train",
         f"--config_path={REPO / 'configs/pusht_quickstart.json'}",
         f"--dataset.root={out / 'dataset'}",
         f"--steps={args.steps}",
         f"--save_freq={args.steps}",
         f"--output_dir={out / 'train'}",
-    ])
+        echo=True,
+    )
     checkpoint = out / "train/checkpoints/last/pretrained_model"
 
     print(f"[3/3] Evaluating in LeRobot's pusht env with lerobot-eval ({args.eval_episodes} episodes)", flush=True)
-    run([
-        str(bin_dir / "lerobot-eval"),
+    lerobot_command(
+        "lerobot-eval",
         f"--policy.path={checkpoint}",
         "--policy.device=cpu",
         "--env.type=pusht",
@@ -75,7 +67,8 @@ def main() -> None:
         f"--eval.n_episodes={args.eval_episodes}",
         "--eval.batch_size=1",
         f"--output_dir={out / 'eval'}",
-    ])
+        echo=True,
+    )
     info = json.loads((out / "eval/eval_info.json").read_text())["overall"]
     print(
         f"\nDone in {time.time() - start:.0f} s.\n"

@@ -19,7 +19,7 @@ import shutil
 import time
 from pathlib import Path
 
-from study_helpers import cli, episode_successes, frame_sheet, losses
+from lerobot_outputs import cli, episode_successes, frame_sheet, losses
 
 from lerobot_rt1.model_card import write_model_card
 

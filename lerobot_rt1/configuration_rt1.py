@@ -1,10 +1,16 @@
-"""Configuration of the RT-1 policy (``--policy.type=rt1``)."""
+"""Configuration of the RT-1 policy (``--policy.type=rt1``): RT-1's model and its training recipe."""
 
 from __future__ import annotations
 
+import logging
+import platform
 from dataclasses import dataclass, field
+from functools import cache
+from typing import Any
 
+import draccus
 import torch
+from draccus.parsers.decoding import decode_choice_class, get_decoding_fn
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import FeatureType
 from lerobot.optim import AdamConfig, OptimizerConfig
@@ -18,91 +24,103 @@ from lerobot_rt1.transformer import FEED_FORWARD_TYPES
 @OptimizerConfig.register_subclass("rt1_adam")
 @dataclass
 class RT1AdamConfig(AdamConfig):
-    """LeRobot's ``adam`` optimizer config plus torch's ``fused`` switch: True runs Adam as one fused
-    kernel over all parameters (CPU and CUDA); None lets torch choose (a loop over the parameters on a
-    CPU, ``foreach`` on CUDA). Same update either way, up to rounding. RT-1's preset sets it from
-    ``RT1Config.optimizer_fused``."""
+    """LeRobot's ``adam`` plus torch's ``fused`` switch. None (the preset): fused, one kernel over all
+    parameters, wherever torch has that kernel for them (CPU and CUDA floats); the same update as the
+    per-parameter loop up to rounding. True / False force it on / off."""
 
     fused: bool | None = None
+
+    def build(self, params) -> torch.optim.Optimizer:
+        params = list(params)
+        fused = self.fused
+        if fused is None:
+            tensors = [p for group in params for p in (group["params"] if isinstance(group, dict) else [group])]
+            fused = bool(tensors) and all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in tensors)
+        return torch.optim.Adam(params, lr=self.lr, betas=self.betas, eps=self.eps, weight_decay=self.weight_decay,
+                                fused=fused or None)
+
+
+@cache
+def cpu_has_fast_bfloat16() -> bool:
+    """True where this CPU computes bfloat16 natively (AVX-512 BF16 or AMX on x86, BF16 on Arm); elsewhere
+    oneDNN emulates it and autocast is several times slower than float32."""
+    if platform.machine().lower() in ("x86_64", "amd64", "i386", "i686"):
+        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+@cache
+def _say_amp_falls_back_to_float32() -> None:
+    logging.warning("RT-1: use_amp=true, but this CPU has no native bfloat16 (AVX-512 BF16 / AMX), where autocast "
+                    "is several times slower than float32: training and acting in float32.")
 
 
 @PreTrainedConfig.register_subclass("rt1")
 @dataclass
 class RT1Config(PreTrainedConfig):
-    """RT-1, Brohan et al. 2022 (arXiv:2212.06817). Defaults reproduce the published model (35 M
-    parameters): 6 frames of history, 300x300 images into a FiLM-EfficientNet-B3, 8 TokenLearner
-    tokens per image, an 8-layer decoder-only transformer and 256 bins per action dimension.
+    """RT-1, Brohan et al. 2022 (arXiv:2212.06817). The defaults are the published model (35 M parameters):
+    6 frames of history, 300x300 frames into a FiLM-EfficientNet-B3, 8 TokenLearner tokens per frame, an
+    8-layer decoder-only transformer and 256 bins per action dimension.
 
-    Inputs: one or more ``observation.image*`` cameras (any size; resized to ``image_size``),
-    the instruction (``task`` string, embedded with the Universal Sentence Encoder by the
-    preprocessor, or a precomputed 512-d dataset feature named by ``instruction_key``), and
-    optionally ``observation.state``. Output: ``action``, one token per dimension.
+    Inputs: one or more ``observation.image*`` cameras (any size, resized to ``image_size``), the instruction
+    (the ``task`` string, embedded by the preprocessor with the Universal Sentence Encoder, or a precomputed
+    512-d dataset feature named by ``instruction_key``), and optionally ``observation.state``. Output:
+    ``action``, one token per dimension, turned back into values by the postprocessor.
 
-    Args:
-        n_obs_steps: history length in frames (RT-1: 6). Training windows and inference history.
-        normalization_mapping: LeRobot normalization per feature type. Images stay in [0, 1]
-            (ImageNet statistics are applied inside the encoder); actions go to [-1, 1] by MIN_MAX
-            (or QUANTILES) before binning.
-        vision_backbone: torchvision EfficientNet (``efficientnet_b3`` as in RT-1; b0..b2 for CPU work).
-        pretrained_backbone_weights: torchvision weights enum name, or None to start from scratch.
-            Never downloaded when a checkpoint is loaded with ``from_pretrained``.
-        image_size: (H, W) every frame is resized to before the backbone (RT-1: 300x300, no aspect kept).
-        backbone_padding: ``tf_same`` (Keras' asymmetric stride-2 padding: 9x9 = 81 tokens at 300x300, as
-            RT-1) or ``symmetric`` (torchvision's: 10x10 at 300x300, 9x9 at 288x288).
-        use_film: condition every MBConv block on the instruction (RT-1) or not (ablation).
-        backbone_stochastic_depth: drop probability of the MBConv residual branches in training (0.2,
-            as the Keras EfficientNet's drop-connect rate).
-        random_shift: training augmentation, zero-pad then random-crop by this fraction of (H, W);
-            RT-1 pads 20/256 and 50/320 px of its 256x320 frames. (0, 0) disables it.
-        use_token_learner: pool each image's grid to ``num_image_tokens`` (RT-1) or feed the whole grid.
-        num_image_tokens: TokenLearner output tokens per image and camera (RT-1: 8).
-        token_learner_hidden_dim: width of TokenLearner's MLP (RT-1: 64).
-        dim_model: token and transformer width (RT-1: 512).
-        num_layers / num_heads / head_dim: transformer depth, heads and per-head width (8 / 8 / 128).
-        feed_forward: ``linear`` (RT-1's single Dense without activation), ``gelu`` or ``swiglu``.
-        dim_feedforward: hidden width of the ``gelu``/``swiglu`` feed-forward (unused by ``linear``).
-        dropout: transformer dropout (attention weights and feed-forward output).
-        num_bins: tokens per action dimension (RT-1: 256).
-        action_binning: ``uniform`` (256 equal bins on [-1, 1], bin-centre decoding, the paper's
-            description) or ``rt1_official`` (the official code's x255-and-truncate, lower-edge decoding).
-        discrete_action_dims: indices of action dims that hold a class index (e.g. RT-1's mode token,
-            a binary gripper). They bypass normalization and use one token per class.
-        discrete_action_classes: number of classes of each entry of ``discrete_action_dims``.
-        autoregressive: the paper's ablation (Table 13): action tokens are embedded, attended to
-            causally and decoded one dimension at a time. Default False = RT-1 (one pass, zeroed
-            action-token inputs).
+    Inputs and outputs:
+        n_obs_steps: frames of history (RT-1: 6): the training window and the closed-loop history.
+        normalization_mapping: LeRobot normalization per feature type. Frames stay in [0, 1] (the encoder
+            applies ImageNet statistics itself); actions go to [-1, 1] by MIN_MAX (or QUANTILES) before binning.
+        instruction_key: a dataset feature holding a precomputed 512-d instruction embedding; None embeds
+            the ``task`` string.
         use_state: add one ``observation.state`` token per frame (RT-1 uses images only).
-        instruction_key: dataset feature holding a precomputed 512-d instruction embedding; None
-            embeds the ``task`` string with the Universal Sentence Encoder.
-        optimizer_lr / optimizer_eps / optimizer_weight_decay / optimizer_grad_clip_norm: Adam preset
-            (RT-1: lr 1e-4, eps 1e-7, no weight decay).
-        optimizer_fused: the preset's Adam runs fused (``RT1AdamConfig``, type ``rt1_adam``): one kernel
-            for all parameters instead of a loop over them, the same update up to rounding. False: torch's
-            default implementation.
-        use_compile: ``torch.compile`` the image encoder, TokenLearner and transformer, for training and
-            ``select_action``. Off by default: on a CPU the first process on a machine compiles for
-            minutes (a 2-core Xeon: 443 s, then a 1.16x faster step; an AMX CPU and a 2-core AMD EPYC:
-            139-262 s, then no faster), later ones ~30 s, reading inductor's on-disk cache
-            (``python -m lerobot_rt1.benchmark --compile`` measures all three).
-        compile_backend: the ``torch.compile`` backend (``inductor``; ``aot_eager`` and ``eager`` only
-            trace: quick, for tests).
-        cpu_keep_freed_memory: on a CPU, keep freed memory in the process instead of handing it back to
-            the kernel after every step (two glibc ``mallopt`` settings, process-wide, applied when the
-            policy is built; ``cpu_memory.py``). A training step then stops paying page faults for
-            fresh pages: 1.25x faster in fp32 at ``configs/metaworld_cpu.json``'s shapes. The process keeps its
-            peak memory resident. No effect on CUDA or without glibc.
-        cpu_depthwise_tap_grad: on a CPU, a training step computes the weight gradient of a depthwise
-            conv whose 5x5 kernel is larger than its feature map (EfficientNet's 5x5 stage on 3x3 maps,
-            from frames below 160 px) as k*k multiply-sums over the batch instead of with
-            oneDNN's kernel, which is ~10x slower for that case; the same gradient up to float rounding.
-            No effect on CUDA, at inference, or where no kernel overhangs its map (RT-1's 300x300).
 
-    Mixed precision: LeRobot's ``use_amp`` switch trains under bfloat16 autocast, on a CPU and on CUDA
-    (``dtype`` below tells LeRobot which); the loss is computed in float32.
+    Image tokenizer:
+        vision_backbone: torchvision EfficientNet, ``efficientnet_b3`` as in RT-1 (b0..b7).
+        pretrained_backbone_weights: torchvision weights enum name for a new policy, or None to start from
+            scratch. ``from_pretrained`` never downloads them: the checkpoint holds every weight.
+        image_size: (H, W) every frame is resized to (RT-1: 300x300, aspect not kept).
+        backbone_padding: ``tf_same`` (Keras' asymmetric stride-2 padding, RT-1's 9x9 grid at 300x300) or
+            ``symmetric`` (torchvision's: 10x10 at 300x300).
+        use_film: condition every MBConv block on the instruction (RT-1) or not (ablation).
+        backbone_stochastic_depth: drop probability of the MBConv residual branches in training (0.2, the
+            Keras EfficientNet's drop-connect rate).
+        use_token_learner: pool each frame's grid to ``num_image_tokens`` tokens (RT-1) or keep the grid.
+        num_image_tokens: TokenLearner tokens per frame and camera (RT-1: 8).
+        token_learner_hidden_dim: width of TokenLearner's MLP (RT-1: 64).
+
+    Transformer:
+        dim_model: token width (RT-1: 512).
+        num_layers / num_heads / head_dim: depth, heads and per-head width (RT-1: 8 / 8 / 128).
+        feed_forward: ``linear`` (RT-1's single Dense), ``gelu`` or ``swiglu``.
+        dim_feedforward: hidden width of the ``gelu`` / ``swiglu`` feed-forward (unused by ``linear``).
+        dropout: attention-weight and feed-forward dropout (RT-1: 0.1).
+        autoregressive: the paper's ablation (Table 13), action tokens decoded one dimension at a time from
+            the earlier ones. False = RT-1: one pass, zeroed action-token inputs.
+
+    Action tokenizer:
+        num_bins: tokens per action dimension (RT-1: 256).
+        action_binning: ``uniform`` (equal bins on [-1, 1], decoded at bin centres: the paper) or
+            ``rt1_official`` (the official code's x255-and-truncate, decoded at the lower edge).
+        discrete_action_dims: action dims holding a class index (RT-1's mode token, a binary gripper); they
+            bypass normalization and take one token per class.
+        discrete_action_classes: the number of classes of each ``discrete_action_dims`` entry.
+
+    Training preset:
+        random_shift: augmentation, zero-pad then random-crop by this fraction of (H, W); RT-1 pads 20/256
+            and 50/320 of its 256x320 frames. (0, 0) turns it off.
+        optimizer_lr / optimizer_eps / optimizer_weight_decay / optimizer_grad_clip_norm: Adam (RT-1: lr 1e-4,
+            eps 1e-7, no weight decay).
+        compile_model: ``torch.compile`` the image encoder, TokenLearner and transformer for training and
+            ``select_action`` (parameter names, and so checkpoints, unchanged). The backend is inductor
+            unless ``LEROBOT_RT1_COMPILE_BACKEND`` names another.
+
+    Mixed precision: LeRobot's ``use_amp`` trains (and acts) under bfloat16 autocast, the loss in float32.
+    On a CPU without native bfloat16 it trains in float32 instead and says so once.
     """
 
+    # Inputs and outputs.
     n_obs_steps: int = 6
-
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
             "VISUAL": NormalizationMode.IDENTITY,
@@ -110,19 +128,21 @@ class RT1Config(PreTrainedConfig):
             "ACTION": NormalizationMode.MIN_MAX,
         }
     )
+    instruction_key: str | None = None
+    use_state: bool = False
 
+    # Image tokenizer: FiLM-EfficientNet and TokenLearner.
     vision_backbone: str = "efficientnet_b3"
     pretrained_backbone_weights: str | None = "EfficientNet_B3_Weights.IMAGENET1K_V1"
     image_size: tuple[int, int] = (300, 300)
     backbone_padding: str = "tf_same"
     use_film: bool = True
     backbone_stochastic_depth: float = 0.2
-    random_shift: tuple[float, float] = (20 / 256, 50 / 320)
-
     use_token_learner: bool = True
     num_image_tokens: int = 8
     token_learner_hidden_dim: int = 64
 
+    # Transformer.
     dim_model: int = 512
     num_layers: int = 8
     num_heads: int = 8
@@ -130,26 +150,21 @@ class RT1Config(PreTrainedConfig):
     feed_forward: str = "linear"
     dim_feedforward: int = 512
     dropout: float = 0.1
+    autoregressive: bool = False
 
+    # Action tokenizer.
     num_bins: int = 256
     action_binning: str = "uniform"
     discrete_action_dims: list[int] = field(default_factory=list)
     discrete_action_classes: list[int] = field(default_factory=list)
-    autoregressive: bool = False
 
-    use_state: bool = False
-    instruction_key: str | None = None
-
+    # Training preset.
+    random_shift: tuple[float, float] = (20 / 256, 50 / 320)
     optimizer_lr: float = 1e-4
     optimizer_eps: float = 1e-7
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
-    optimizer_fused: bool = True
-
-    use_compile: bool = False
-    compile_backend: str = "inductor"
-    cpu_keep_freed_memory: bool = True
-    cpu_depthwise_tap_grad: bool = True
+    compile_model: bool = False
 
     def __post_init__(self):
         super().__post_init__()
@@ -202,7 +217,6 @@ class RT1Config(PreTrainedConfig):
             eps=self.optimizer_eps,
             weight_decay=self.optimizer_weight_decay,
             grad_clip_norm=self.optimizer_grad_clip_norm,
-            fused=True if self.optimizer_fused else None,
         )
 
     def get_scheduler_preset(self) -> None:
@@ -246,11 +260,21 @@ class RT1Config(PreTrainedConfig):
                 raise ValueError(f"Camera `{key}` must be an RGB (3, H, W) image, got shape {feature.shape}.")
 
     @property
-    def dtype(self) -> str:
-        """Autocast dtype for ``lerobot-train`` (LeRobot reads ``dtype`` to set Accelerate's mixed
-        precision): bfloat16 with ``use_amp`` (float16 only on a GPU without bfloat16), else float32.
-        Not a field: ``use_amp`` stays the one switch."""
+    def amp_in_effect(self) -> bool:
+        """``use_amp``, unless the device has no fast bfloat16 (a CPU without AVX-512 BF16 / AMX), where
+        float32 is the faster choice (said once)."""
         if not self.use_amp:
+            return False
+        if torch.device(self.device or "cpu").type == "cpu" and not cpu_has_fast_bfloat16():
+            _say_amp_falls_back_to_float32()
+            return False
+        return True
+
+    @property
+    def dtype(self) -> str:
+        """Autocast dtype for ``lerobot-train`` (LeRobot sets Accelerate's mixed precision from it): bfloat16
+        when ``amp_in_effect`` (float16 on a GPU without bfloat16), else float32. Not a field."""
+        if not self.amp_in_effect:
             return "float32"
         if str(self.device).startswith("cuda") and torch.cuda.is_available() and not torch.cuda.is_bf16_supported():
             return "float16"
@@ -267,3 +291,39 @@ class RT1Config(PreTrainedConfig):
     @property
     def reward_delta_indices(self) -> None:
         return None
+
+
+# ---- configs saved by earlier versions ---------------------------------------------------------------
+
+RENAMED_FIELDS = {"use_compile": "compile_model"}
+"""Saved field name -> today's name."""
+
+DROPPED_FIELDS = ("compile_backend", "cpu_keep_freed_memory", "cpu_depthwise_tap_grad", "optimizer_fused")
+"""Fields earlier versions saved that chose how the CPU computes, not what: ignored on load (the tap-by-tap
+depthwise gradient and fused Adam are automatic, the allocator and compile backend environment settings)."""
+
+
+def upgrade_saved_fields(saved: dict[str, Any]) -> dict[str, Any]:
+    """A saved RT-1 config (``config.json``, or the ``policy`` of ``train_config.json``) with the fields of
+    earlier versions renamed or dropped, so every earlier checkpoint loads and resumes."""
+    saved = dict(saved)
+    for old, new in RENAMED_FIELDS.items():
+        if old in saved:
+            value = saved.pop(old)
+            saved.setdefault(new, value)
+    for old in DROPPED_FIELDS:
+        saved.pop(old, None)
+    return saved
+
+
+def _decode(cls: type, raw: Any, path) -> PreTrainedConfig:
+    """draccus' own decoding of policy configs, after ``upgrade_saved_fields`` for an RT-1 one."""
+    if isinstance(raw, dict) and (cls is RT1Config or raw.get("type") == RT1Config.get_choice_name(RT1Config)):
+        raw = upgrade_saved_fields(raw)
+    return decode_choice_class(cls, raw, path)
+
+
+# ``config.json`` is decoded as RT1Config, ``train_config.json``'s policy as PreTrainedConfig: both pass here.
+draccus.decode.register(RT1Config, _decode, include_subclasses=True)
+draccus.decode.register(PreTrainedConfig, _decode, include_subclasses=True)
+get_decoding_fn.cache_clear()

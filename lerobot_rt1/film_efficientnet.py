@@ -15,6 +15,7 @@ stride-2 conv, so 300x300 gives 9x9; ``padding="symmetric"`` keeps torchvision's
 from __future__ import annotations
 
 import copy
+import os
 
 import torch
 import torch.nn.functional as F
@@ -29,6 +30,10 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 PADDING_MODES = ("tf_same", "symmetric")
 
+DEPTHWISE_TAP_GRAD = os.environ.get("LEROBOT_RT1_DEPTHWISE_TAP_GRAD", "1") != "0"
+"""Whether new encoders sum overhanging depthwise weight gradients tap by tap on a CPU (``RT1Conv2d``);
+``LEROBOT_RT1_DEPTHWISE_TAP_GRAD=0`` leaves them to oneDNN, to compare the two."""
+
 
 class _DepthwiseConvTapGrad(torch.autograd.Function):
     """A stride-1 depthwise conv whose weight gradient is summed tap by tap.
@@ -36,8 +41,7 @@ class _DepthwiseConvTapGrad(torch.autograd.Function):
     The forward and the input gradient are oneDNN's; the weight gradient of tap (i, j) is
     ``sum_{n, h, w} x_pad[n, c, h + i, w + j] * grad[n, c, h, w]``, k*k multiply-sums over the batch.
     Where the kernel is larger than the feature map (EfficientNet's 5x5 stage on 3x3 maps, from
-    96x96 frames), oneDNN's CPU weight-gradient kernel takes dozens of times the conv's forward and
-    ~10x this sum (``python -m lerobot_rt1.benchmark`` measures the training step with and without).
+    96x96 frames), oneDNN's CPU weight-gradient kernel is many times slower than this sum.
     """
 
     @staticmethod
@@ -73,13 +77,11 @@ class RT1Conv2d(nn.Conv2d):
 
     ``float32_on_cpu_autocast``: under CPU autocast (``--policy.use_amp=true`` on a CPU), run this
     conv in float32 and hand a bfloat16 result on. Meant for depthwise convs with 5x5 kernels or
-    stride 2: oneDNN's bfloat16 kernels for those are 2-5x slower than its float32 ones (backward
-    above all), which made bf16 training slower than fp32; every other layer gains from bf16.
+    stride 2, whose oneDNN bfloat16 kernels are slower than its float32 ones.
 
     ``cpu_tap_grad``: a stride-1 depthwise conv computes, on a CPU, with gradients and where its
     kernel is larger than its input map, its weight gradient tap by tap (``_DepthwiseConvTapGrad``):
-    the same gradient up to float rounding, 2-10x faster than oneDNN's kernel for that case (at a map
-    as large as the kernel, the two are even).
+    the same gradient up to float rounding, faster than oneDNN's kernel for that case.
     """
 
     def __init__(self, *args, tf_same: bool = False, float32_on_cpu_autocast: bool = False,
@@ -110,7 +112,7 @@ class RT1Conv2d(nn.Conv2d):
 def _adapt_convs(module: nn.Module, tf_same: bool, cpu_tap_grad: bool) -> None:
     """Swap, in place and sharing the weights, every stride-2 conv for a ``tf_same`` RT1Conv2d (when
     asked), every depthwise conv with a kernel above 3 or stride 2 for a float32-on-CPU-autocast one,
-    and every stride-1 depthwise conv for a ``cpu_tap_grad`` one (when asked)."""
+    and every stride-1 depthwise conv for a ``cpu_tap_grad`` one (unless turned off)."""
     for name, child in module.named_children():
         if not isinstance(child, nn.Conv2d):
             _adapt_convs(child, tf_same, cpu_tap_grad)
@@ -181,8 +183,6 @@ class FiLMEfficientNet(nn.Module):
         use_film: if False, no FiLM layers are built and the context is ignored.
         stochastic_depth: per-block drop probability of the MBConv residual branches in training
             (0.2 in both torchvision and the Keras EfficientNet RT-1 builds on).
-        cpu_tap_grad: on a CPU, a depthwise conv whose kernel is larger than its feature map sums
-            its weight gradient tap by tap (``RT1Conv2d``).
     """
 
     def __init__(
@@ -195,13 +195,12 @@ class FiLMEfficientNet(nn.Module):
         padding: str = "tf_same",
         use_film: bool = True,
         stochastic_depth: float = 0.2,
-        cpu_tap_grad: bool = True,
     ):
         super().__init__()
         if padding not in PADDING_MODES:
             raise ValueError(f"Unknown backbone padding {padding!r}; expected one of {PADDING_MODES}.")
         features = build_efficientnet(backbone, weights, stochastic_depth)
-        _adapt_convs(features, tf_same=padding == "tf_same", cpu_tap_grad=cpu_tap_grad)
+        _adapt_convs(features, tf_same=padding == "tf_same", cpu_tap_grad=DEPTHWISE_TAP_GRAD)
         self.image_size = tuple(image_size)
         self.use_film = use_film
         self.stem = features[0]

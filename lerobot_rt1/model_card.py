@@ -1,8 +1,8 @@
 """The model card (``README.md``) every saved RT-1 checkpoint carries.
 
-``RT1Policy.save_pretrained`` writes it (so ``lerobot-train`` checkpoints and ``push_to_hub`` too);
-``python -m lerobot_rt1.model_card --checkpoint DIR --eval-info eval_info.json`` rewrites it with
-evaluation results. Offline: nothing here touches the network.
+``RT1Policy.save_pretrained`` writes it (``write_for_policy``: every ``lerobot-train`` checkpoint) and
+``push_to_hub`` uploads it (``hub_card``); ``python -m lerobot_rt1.model_card --checkpoint DIR --eval-info
+eval_info.json`` rewrites it with evaluation results. Offline: nothing here touches the network.
 """
 
 from __future__ import annotations
@@ -167,6 +167,26 @@ def checkpoint_step(save_directory: Path) -> int | None:
     return int(name) if name.isdigit() else None
 
 
+def write_for_policy(policy, save_directory: Path) -> Path:
+    """The card of a policy being saved to ``save_directory`` (its step, when a ``lerobot-train`` checkpoint)."""
+    step = checkpoint_step(save_directory)
+    out = Path(save_directory) / "README.md"
+    out.write_text(model_card(policy.config, num_parameters=sum(p.numel() for p in policy.parameters()),
+                              dataset=policy.dataset, training={"steps": step} if step else None,
+                              repo_id=policy.config.repo_id))
+    return out
+
+
+def hub_card(policy, dataset_repo_id: str, cfg=None, dataset_meta=None):
+    """The ``huggingface_hub.ModelCard`` that ``push_model_to_hub`` uploads, with the run's dataset and steps."""
+    from huggingface_hub import ModelCard
+
+    dataset = {**(dataset_summary(dataset_meta) or policy.dataset or {}), "repo_id": dataset_repo_id}
+    training = {"steps": cfg.steps, "batch_size": cfg.batch_size, "seed": cfg.seed} if cfg is not None else None
+    return ModelCard(model_card(policy.config, num_parameters=sum(p.numel() for p in policy.parameters()),
+                                dataset=dataset, training=training, repo_id=policy.config.repo_id))
+
+
 def write_model_card(checkpoint: Path, eval_info: Path | None = None, env: str | None = None) -> Path:
     """(Re)write ``checkpoint/README.md`` from the files in it (config, weights, ``train_config.json``
     when present) and, optionally, a ``lerobot-eval`` ``eval_info.json``."""
@@ -174,7 +194,7 @@ def write_model_card(checkpoint: Path, eval_info: Path | None = None, env: str |
 
     checkpoint = Path(checkpoint)
     if not (checkpoint / "config.json").is_file():
-        raise FileNotFoundError(f"No config.json in {checkpoint}: not a saved policy folder.")
+        raise FileNotFoundError(f"No config.json in {checkpoint}: not a saved policy folder (pretrained_model).")
     config = PreTrainedConfig.from_pretrained(checkpoint)
     if not isinstance(config, RT1Config):
         raise ValueError(f"{checkpoint} holds a `{config.type}` policy, not RT-1.")
@@ -189,6 +209,8 @@ def write_model_card(checkpoint: Path, eval_info: Path | None = None, env: str |
             training["steps"] = json.loads(step_file.read_text())["step"]
     evaluation = None
     if eval_info is not None:
+        if not Path(eval_info).is_file():
+            raise FileNotFoundError(f"--eval-info {eval_info}: no such file (lerobot-eval writes eval_info.json).")
         evaluation = json.loads(Path(eval_info).read_text())
         if env:
             evaluation["env"] = env
@@ -205,7 +227,10 @@ def main() -> None:
     parser.add_argument("--eval-info", type=Path, help="eval_info.json written by lerobot-eval")
     parser.add_argument("--env", help="what it was evaluated in, e.g. 'metaworld button-press-topdown-v3'")
     args = parser.parse_args()
-    print(write_model_card(args.checkpoint, args.eval_info, args.env))
+    try:
+        print(write_model_card(args.checkpoint, args.eval_info, args.env))
+    except (FileNotFoundError, ValueError, json.JSONDecodeError) as e:
+        parser.exit(2, f"{parser.prog}: error: {e}\n")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """RT-1's processor pipelines: what happens to a batch before and after the model.
 
-Pre:  rename -> add batch dim -> device -> normalize (actions to [-1, 1]) -> embed the instruction
-      (USE of ``task``) -> bin the actions (writes ``action.tokens`` next to the float action).
+Pre:  rename -> add batch dim -> device -> normalize (actions to [-1, 1]) -> frames to float (B, [T,] 3, H, W)
+      in [0, 1] -> embed the instruction (USE of ``task``) -> bin the actions (writes ``action.tokens``).
 Post: un-bin (tokens -> normalized float actions) -> unnormalize -> CPU.
 """
 
@@ -97,6 +97,42 @@ class RT1InstructionEmbeddingStep(ProcessorStep):
         features[PipelineFeatureType.OBSERVATION][OBS_INSTRUCTION] = PolicyFeature(
             type=FeatureType.LANGUAGE, shape=(EMBEDDING_DIM,)
         )
+        return features
+
+
+@ProcessorStepRegistry.register(name="rt1_image_format")
+@dataclass
+class RT1ImageFormatStep(ProcessorStep):
+    """Camera frames as the model takes them: float in [0, 1], channels first. uint8 frames are scaled by
+    1/255 and channel-last ones (..., H, W, 3) are permuted; a frame that is not RGB is an error naming it."""
+
+    cameras: list[str] = field(default_factory=list)
+
+    def __call__(self, transition: EnvTransition) -> EnvTransition:
+        observation = dict(transition.get(TransitionKey.OBSERVATION) or {})
+        for key in self.cameras:
+            image = observation.get(key)
+            if not isinstance(image, torch.Tensor):
+                continue  # a missing camera is named by the policy, which knows the batch's keys
+            if image.shape[-3] != 3 and image.shape[-1] == 3:
+                image = image.movedim(-1, -3)
+            if image.dim() < 3 or image.shape[-3] != 3:
+                raise ValueError(f"Camera `{key}` must have 3 (RGB) channels, got shape {tuple(image.shape)}.")
+            if image.dtype == torch.uint8:
+                image = image.float() / 255.0
+            elif not image.is_floating_point():
+                raise TypeError(f"Camera `{key}` must be float in [0, 1] or uint8, got {image.dtype}.")
+            observation[key] = image
+        new_transition = dict(transition)
+        new_transition[TransitionKey.OBSERVATION] = observation
+        return new_transition
+
+    def get_config(self) -> dict[str, Any]:
+        return {"cameras": list(self.cameras)}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
         return features
 
 
@@ -228,6 +264,7 @@ def make_rt1_pre_post_processors(
             norm_map=config.normalization_mapping,
             stats=stats,
         ),
+        RT1ImageFormatStep(cameras=list(config.image_features)),
     ]
     if config.instruction_key is None:
         input_steps.append(RT1InstructionEmbeddingStep())
@@ -245,6 +282,7 @@ def make_rt1_pre_post_processors(
 __all__ = [
     "RT1ActionDetokenizerStep",
     "RT1ActionTokenizerStep",
+    "RT1ImageFormatStep",
     "RT1InstructionEmbeddingStep",
     "make_rt1_pre_post_processors",
 ]

@@ -6,7 +6,7 @@ that thread does afterwards, and every process it starts (``lerobot-train``, ``l
 runs real-time: spinning OpenMP/BLAS threads never yield, and two such jobs on a small machine starve
 each other and everything else.
 
-Two tools, for scripts (recorders, studies, tests), never called by the policy itself: a robot's
+Tools for scripts (recorders, studies, tests), never called by the policy itself: a robot's
 control loop may run real-time on purpose, and importing or running the policy leaves that alone.
 
 - ``with preserve_scheduling(): dataset.save_episode()`` restores the calling thread's scheduling
@@ -14,9 +14,9 @@ control loop may run real-time on purpose, and importing or running the policy l
 - ``run(cmd)`` / ``popen(cmd)`` start a process at the normal class (SCHED_OTHER), whatever the
   calling thread's class is, and with a short OpenMP spin-wait (``GOMP_SPINCOUNT``, unless the
   environment already sets it or ``OMP_WAIT_POLICY``): PyTorch's CPU threads otherwise spin ~300,000
-  times before they sleep, and two jobs sharing the cores spend each other's time spinning. On
-  2 cores, two small trainings at once took 5.3x the wall time of one alone with the default spin and
-  1.8x with 5,000 spins, while one alone ran as fast (``tests/test_scheduling.py`` measures it).
+  times before they sleep, and two jobs sharing the cores spend each other's time spinning.
+- ``lerobot_command(name, *args)`` runs one of LeRobot's command lines that way, offline, with
+  ``CPU_TRAINING_ENV``: the one way this project's scripts and tests launch them.
 
 Where the platform has no ``sched_*`` calls (macOS, Windows), both are plain pass-throughs.
 """
@@ -26,7 +26,10 @@ from __future__ import annotations
 import contextlib
 import os
 import subprocess
+import sys
+import time
 from collections.abc import Iterator, Sequence
+from pathlib import Path
 
 SUPPORTED = all(hasattr(os, name) for name in ("sched_getscheduler", "sched_setscheduler", "sched_getparam"))
 SHARING_SPINCOUNT = "5000"
@@ -77,3 +80,45 @@ def run(cmd: Sequence[str], **kwargs) -> subprocess.CompletedProcess:
 def popen(cmd: Sequence[str], **kwargs) -> subprocess.Popen:
     """``subprocess.Popen`` with the child at the normal scheduling class and a short OpenMP spin."""
     return subprocess.Popen(cmd, **_normal_child(kwargs))
+
+
+CPU_TRAINING_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": "2147483647"}
+"""glibc settings that keep a CPU training step's freed memory in the process: without them glibc hands
+the step's large blocks back to the kernel, and every step faults in and zeroes fresh pages again (the
+same numbers either way; the process keeps its peak memory resident). ``lerobot_command`` sets them for
+the commands it starts; in a shell, put them before ``lerobot-train``."""
+
+
+def lerobot_command(name: str, *args: str, log: Path | None = None, echo: bool = False,
+                    env: dict | None = None, timeout: float | None = None) -> str:
+    """Run one of LeRobot's command lines (``lerobot-train``, ``lerobot-eval``, ...) of this Python
+    environment, offline, at the normal scheduling class (``popen``), with ``CPU_TRAINING_ENV``; returns
+    its output (also written to ``log``, and to this terminal with ``echo``). Offline and headless MuJoCo
+    unless ``env`` (default: this process's environment) says otherwise. A failure raises
+    ``subprocess.CalledProcessError`` carrying the output."""
+    exe = Path(sys.executable).parent / name
+    cmd = [str(exe) if exe.exists() else name, *args]
+    defaults = {**CPU_TRAINING_ENV, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", "TOKENIZERS_PARALLELISM": "false"}
+    child_env = {**defaults, **(os.environ if env is None else env)}
+    if echo:
+        print("$ " + " ".join(cmd), flush=True)
+    output = bytearray()
+    proc = popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=child_env)
+    deadline = None if timeout is None else time.monotonic() + timeout
+    with open(log, "wb") if log is not None else contextlib.nullcontext() as f:
+        # raw chunks, not lines: progress bars redraw in place with "\r"
+        for chunk in iter(lambda: proc.stdout.read1(65536), b""):
+            output += chunk
+            if f is not None:
+                f.write(chunk)
+            if echo:
+                sys.stdout.buffer.write(chunk)
+                sys.stdout.flush()
+            if deadline is not None and time.monotonic() > deadline:
+                proc.kill()
+                break
+        proc.wait()
+    text = output.decode(errors="replace")
+    if proc.returncode != 0:
+        raise subprocess.CalledProcessError(proc.returncode, cmd, output=text)
+    return text

@@ -229,6 +229,9 @@ def visualize(checkpoint: Path, dataset_root: Path, out: Path, episode: int = 0,
     from lerobot.policies.factory import make_pre_post_processors
 
     checkpoint, dataset_root, out = Path(checkpoint), Path(dataset_root), Path(out)
+    if not checkpoint.is_dir() and (checkpoint.is_absolute() or checkpoint.parts[0] in (".", "..")
+                                    or len(checkpoint.parts) != 2):
+        raise FileNotFoundError(f"--checkpoint {checkpoint}: no such folder (a saved policy folder or a Hub repo id).")
     if not (dataset_root / "meta/info.json").is_file():
         raise FileNotFoundError(f"{dataset_root} is not a LeRobotDataset folder (no meta/info.json).")
     policy = RT1Policy.from_pretrained(checkpoint)
@@ -282,8 +285,14 @@ def main() -> None:
     parser.add_argument("--video", action="store_true", help="also write attention.mp4 (every frame)")
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
-    for name, path in visualize(args.checkpoint, args.dataset_root, args.out, args.episode, args.instruction,
-                                args.frames, args.video, args.device).items():
+    from huggingface_hub.errors import HFValidationError
+
+    try:
+        paths = visualize(args.checkpoint, args.dataset_root, args.out, args.episode, args.instruction, args.frames,
+                          args.video, args.device)
+    except (FileNotFoundError, ValueError, KeyError, NotImplementedError, HFValidationError) as e:
+        parser.exit(2, f"{parser.prog}: error: {e}\n")
+    for name, path in paths.items():
         print(f"{name}: {path}")
 
 

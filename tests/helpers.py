@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import subprocess
 from pathlib import Path
 
 import numpy as np
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_rt1 import RT1Config
-from lerobot_rt1.scheduling import preserve_scheduling, run
+from lerobot_rt1.scheduling import lerobot_command, preserve_scheduling
 
 TASKS = ("push the block to the left", "push the block to the right")
 
@@ -96,20 +97,12 @@ def make_dataset(
     return dataset
 
 
-def lerobot_cli(name: str, *args: str, cwd: Path | None = None, timeout: int = 600) -> str:
-    """Run a LeRobot console script (``lerobot-train``, ``lerobot-eval``) in a subprocess, offline."""
-    import os
-    import sys
-
-    exe = Path(sys.executable).parent / name
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", "TOKENIZERS_PARALLELISM": "false"}
-    proc = run(
-        [str(exe), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
-    )
-    out = proc.stdout + proc.stderr
-    if proc.returncode != 0:
-        raise AssertionError(f"{name} {' '.join(args)} failed ({proc.returncode}):\n{out[-6000:]}")
-    return out
+def lerobot_cli(name: str, *args: str, timeout: int = 600) -> str:
+    """Run a LeRobot console script (``lerobot-train``, ``lerobot-eval``) in a subprocess, offline; its output."""
+    try:
+        return lerobot_command(name, *args, timeout=timeout)
+    except subprocess.CalledProcessError as e:
+        raise AssertionError(f"{name} {' '.join(args)} failed ({e.returncode}):\n{e.output[-6000:]}") from None
 
 
 def train_args(dataset_root: Path, output_dir: Path, steps: int = 4, save_freq: int | None = None, batch_size: int = 4):

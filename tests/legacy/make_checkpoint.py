@@ -28,8 +28,9 @@ CAM = "observation.images.cam"
 def observations(steps: int = 8) -> list[dict]:
     """The fixed closed-loop inputs the recorded actions answer (what an env gives the preprocessor)."""
     generator = torch.Generator().manual_seed(7)
-    return [{CAM: torch.rand(2, 3, 48, 64, generator=generator), "observation.state": torch.randn(2, 2, generator=generator),
-             "task": ["push the block to the left", "push the block to the right"]} for _ in range(steps)]
+    tasks = ["push the block to the left", "push the block to the right"]
+    return [{CAM: torch.rand(2, 3, 48, 64, generator=generator),
+             "observation.state": torch.randn(2, 2, generator=generator), "task": tasks} for _ in range(steps)]
 
 
 def act(checkpoint: Path) -> dict:

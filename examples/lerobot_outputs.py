@@ -1,38 +1,27 @@
-"""What the example studies share: running LeRobot's command lines, reading their logs, frame sheets.
+"""Reading what LeRobot's command lines leave behind: the loss curve of a `lerobot-train` log, each
+`lerobot-eval` episode's success, and a sheet of every evaluation video's first and last frame.
 
-Used by `quickstart.py` and `metaworld_multitask.py`.
+Used by `quickstart.py` and the MetaWorld studies (`studies/metaworld/`).
 """
 
 from __future__ import annotations
 
-import os
 import re
 import subprocess
-import sys
 import time
 from pathlib import Path
 
-from lerobot_rt1 import scheduling
+from lerobot_rt1.scheduling import lerobot_command
 
 
 def cli(name: str, *args: str, log: Path, echo: bool = False) -> float:
-    """Run a LeRobot command line (at the normal scheduling class), its output going to ``log`` (and
-    to this terminal with ``echo``); returns its wall time."""
-    cmd = [str(Path(sys.executable).parent / name), *args]
-    print("$ " + " ".join(cmd), flush=True)
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    """Run a LeRobot command line (``lerobot_command``), its output going to ``log`` (and to this terminal
+    with ``echo``); returns its wall time. A failure ends the script with the end of the log."""
     start = time.time()
-    with open(log, "wb") as f:
-        proc = scheduling.popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
-        # raw chunks, not lines: progress bars redraw in place with "\r"
-        for chunk in iter(lambda: proc.stdout.read1(65536), b""):
-            f.write(chunk)
-            if echo:
-                sys.stdout.buffer.write(chunk)
-                sys.stdout.flush()
-        proc.wait()
-    if proc.returncode != 0:
-        raise SystemExit(f"{name} failed; see {log}:\n{log.read_text()[-3000:]}")
+    try:
+        lerobot_command(name, *args, log=log, echo=echo)
+    except subprocess.CalledProcessError as e:
+        raise SystemExit(f"{name} failed; see {log}:\n{e.output[-3000:]}") from None
     return time.time() - start
 
 

@@ -1,7 +1,7 @@
 """How much of a MetaWorld goal can a policy see? The goal sites of reach / pick-place / push, as LeRobot's
 `MetaworldEnv` camera (corner2) shows them at the study's frame size.
 
-    MUJOCO_GL=egl python examples/metaworld_goal_view.py     # -> results/metaworld_mt10/goal_view.json
+    MUJOCO_GL=egl python studies/metaworld/metaworld_goal_view.py     # -> studies/metaworld/results/mt10/goal_view.json
 
 These tasks hide their goal from the state (LeRobot's `agent_pos` is the hand position and gripper);
 the only trace of it is the goal site, a 2 cm sphere drawn in the frame. For each task and evaluation
@@ -24,14 +24,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+sys.path.insert(0, str(EXAMPLES))  # the quickstart's recorder, evaluation wrapper and log readers
+
 # task: (success radius in metres and what it measures, as MetaWorld's evaluate_state computes it)
 TASKS = {"reach-v3": (0.05, "hand to goal"), "pick-place-v3": (0.07, "object to goal"),
          "push-v3": (0.05, "object to goal")}
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def camera(env, name: str) -> tuple[np.ndarray, np.ndarray, float]:
@@ -139,7 +143,7 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=96, help="the policy's frame size")
     parser.add_argument("--seeds", nargs="+", type=int, default=list(range(10_000, 10_010)))
     parser.add_argument("--samples", type=int, default=20_000, help="goals drawn for the ceiling")
-    parser.add_argument("--output", type=Path, default=REPO / "results/metaworld_mt10/goal_view.json")
+    parser.add_argument("--output", type=Path, default=Path(__file__).parent / "results/mt10/goal_view.json")
     args = parser.parse_args()
     results = [measure(task, args.seeds, args.size, args.samples) for task in args.tasks]
     args.output.parent.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-"""Speed and memory of RT-1, measured in one process: ``python -m lerobot_rt1.benchmark``.
+"""Speed and memory of RT-1, measured in one process: ``python benchmarks/benchmark.py``.
 
 Prints one JSON object (and writes it with ``--output``). Full RT-1 size by default: one camera
 at 300x300, 6-frame history, EfficientNet-B3, 8 layers, 11 action dims, batch 1. Every latency is a
@@ -26,9 +26,12 @@ import torch
 import torchvision
 from lerobot.configs.types import FeatureType, PolicyFeature
 
-from lerobot_rt1 import cpu_memory
-from lerobot_rt1.configuration_rt1 import RT1Config
+from lerobot_rt1.configuration_rt1 import RT1Config, cpu_has_fast_bfloat16
+from lerobot_rt1.film_efficientnet import RT1Conv2d
 from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION, RT1Policy
+from lerobot_rt1.scheduling import CPU_TRAINING_ENV
+
+HERE = Path(__file__).resolve().parent
 
 CAM = "observation.images.cam"
 # configs/metaworld_cpu.json: RT-1 sized for a CPU, trained at batch 16 on 96x96 frames, 4-d actions.
@@ -118,12 +121,22 @@ def _episode_latency(
     return times, floor_times
 
 
-def _train_setup(config: RT1Config, batch_size: int, device: str, hw) -> tuple[Callable[[], float], torch.nn.Module]:
-    """One LeRobot-like training step (autocast as ``lerobot-train`` sets it from ``config.dtype``,
-    float32 loss, grad clipping, Adam) on a fixed random batch; returns it and the policy."""
+def _train_setup(config: RT1Config, batch_size: int, device: str, hw,
+                 settings: dict | None = None) -> tuple[Callable[[], float], torch.nn.Module]:
+    """One LeRobot-like training step (bfloat16 autocast with ``use_amp``, even where the policy would fall
+    back to float32, so that it can be timed; float32 loss, grad clipping, Adam) on a fixed random batch;
+    returns it and the policy. ``settings``: ``fused`` (Adam's, default automatic) and ``tap_grad`` (False
+    leaves the overhanging depthwise weight gradients to oneDNN)."""
+    settings = settings or {}
     torch.manual_seed(0)
     policy = RT1Policy(config).to(device).train()
-    optimizer = config.get_optimizer_preset().build(policy.parameters())
+    if not settings.get("tap_grad", True):
+        for module in policy.modules():
+            if isinstance(module, RT1Conv2d):
+                module.cpu_tap_grad = False
+    preset = config.get_optimizer_preset()
+    preset.fused = settings.get("fused", preset.fused)
+    optimizer = preset.build(policy.parameters())
     t, a = config.n_obs_steps, config.action_dim
     batch = {
         CAM: torch.rand(batch_size, t, 3, *hw, device=device),
@@ -131,7 +144,7 @@ def _train_setup(config: RT1Config, batch_size: int, device: str, hw) -> tuple[C
         "action.tokens": torch.randint(0, config.num_bins, (batch_size, t, a), device=device),
         "action_is_pad": torch.zeros(batch_size, t, dtype=torch.bool, device=device),
     }
-    amp_dtype = {"bfloat16": torch.bfloat16, "float16": torch.float16}.get(config.dtype)
+    amp_dtype = (torch.float16 if config.dtype == "float16" else torch.bfloat16) if config.use_amp else None
     device_type = torch.device(device).type
 
     def step() -> float:
@@ -146,12 +159,15 @@ def _train_setup(config: RT1Config, batch_size: int, device: str, hw) -> tuple[C
     return step, policy
 
 
-def _train_compare(variants: dict[str, RT1Config], batch_size: int, repeats: int, device: str, hw) -> dict:
-    """Step time of each variant, their steps interleaved (A, B, A, B, ...) so that all see the same
-    machine load; the first step of each (compilation, allocator warm-up) is reported on its own."""
+def _train_compare(variants: dict[str, RT1Config | tuple[RT1Config, dict]], batch_size: int, repeats: int,
+                   device: str, hw) -> dict:
+    """Step time of each variant (a config, or a config and ``_train_setup`` settings), their steps
+    interleaved (A, B, A, B, ...) so that all see the same machine load; the first step of each
+    (compilation, allocator warm-up) is reported on its own."""
     steps, first, times = {}, {}, {name: [] for name in variants}
-    for name, config in variants.items():
-        steps[name], _ = _train_setup(config, batch_size, device, hw)
+    for name, variant in variants.items():
+        config, settings = variant if isinstance(variant, tuple) else (variant, None)
+        steps[name], _ = _train_setup(config, batch_size, device, hw, settings)
         start = time.perf_counter()
         steps[name]()
         _sync(device)
@@ -310,12 +326,12 @@ def _agreement(policy: RT1Policy, steps: int, device: str, hw) -> dict:
     return {"steps": steps, "fp32": times["fp32"], "bf16": times["bf16"], "token_agreement": round(agree, 4)}
 
 
-def _train_child(overrides: dict, steps: int, batch_size: int) -> None:
+def _train_child(settings: dict, steps: int, batch_size: int) -> None:
     """In a fresh process: time ``steps`` CPU-sized fp32 training steps of ``metaworld_cpu.json``'s model
-    with the config ``overrides`` and print their times and page faults as JSON (the allocator setting is
-    process-wide, hence a child for each variant)."""
-    config = _copy(_config("cpu", 4, MW_HW, **METAWORLD_CPU), **overrides)
-    step, _ = _train_setup(config, batch_size, "cpu", MW_HW)
+    with ``_train_setup`` ``settings`` and print their times and page faults as JSON (the allocator
+    settings are glibc's environment, read at process start, hence a child for each variant)."""
+    config = _config("cpu", 4, MW_HW, **METAWORLD_CPU)
+    step, _ = _train_setup(config, batch_size, "cpu", MW_HW, settings)
     step()
     step()
     times, faults = [], []
@@ -325,7 +341,8 @@ def _train_child(overrides: dict, steps: int, batch_size: int) -> None:
         times.append((time.perf_counter() - start) * 1e3)
         faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(json.dumps({"step_ms": times, "faults": faults, "in_effect": bool(cpu_memory._applied), "rss_mb": rss_mb}))
+    in_effect = os.environ.get("MALLOC_MMAP_MAX_") == "0"
+    print(json.dumps({"step_ms": times, "faults": faults, "in_effect": in_effect, "rss_mb": rss_mb}))
 
 
 def _child_json(code: str, *args: str, env: dict | None = None) -> dict:
@@ -337,15 +354,22 @@ def _child_json(code: str, *args: str, env: dict | None = None) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def _child_env(settings: dict) -> dict:
+    """The environment of a child with ``settings``: ``allocator`` (default True) is ``CPU_TRAINING_ENV``."""
+    env = {k: v for k, v in os.environ.items() if k not in CPU_TRAINING_ENV}
+    return {**env, **CPU_TRAINING_ENV} if settings.get("allocator", True) else env
+
+
 def _children_compare(variants: dict[str, dict], rounds: int, steps: int, batch_size: int = 16) -> dict:
-    """The CPU-sized fp32 step of each variant (config overrides) in its own child process, the
-    variants alternated ``rounds`` times (the same machine load for all); speed-ups against the first."""
+    """The CPU-sized fp32 step of each variant (settings: ``allocator``, ``fused``, ``tap_grad``) in its
+    own child process, the variants alternated ``rounds`` times (the same machine load for all); speed-ups
+    against the first."""
     runs = {name: [] for name in variants}
-    code = ("import json, sys; from lerobot_rt1.benchmark import _train_child; "
+    code = (f"import json, sys; sys.path.insert(0, {str(HERE)!r}); from benchmark import _train_child; "
             f"_train_child(json.loads(sys.argv[1]), {steps}, {batch_size})")
     for _ in range(rounds):
-        for name, overrides in variants.items():
-            runs[name].append(_child_json(code, json.dumps(overrides)))
+        for name, settings in variants.items():
+            runs[name].append(_child_json(code, json.dumps(settings), env=_child_env(settings)))
     rows = {}
     for name, results in runs.items():
         times = [t for r in results for t in r["step_ms"]]
@@ -360,16 +384,16 @@ def _children_compare(variants: dict[str, dict], rounds: int, steps: int, batch_
     return {"batch_size": batch_size, "precision": "fp32", **rows}
 
 
-# The CPU step's speed-ups, each a config field on by default: off, they give the step as it was first
-# measured (glibc's malloc settings, torch's default Adam, oneDNN's depthwise weight gradients).
-SPEEDUPS_OFF = {"cpu_keep_freed_memory": False, "optimizer_fused": False, "cpu_depthwise_tap_grad": False}
+# The CPU step's speed-ups, all on in the project's training commands: off, they give glibc's malloc
+# settings, torch's default Adam and oneDNN's depthwise weight gradients.
+SPEEDUPS_OFF = {"allocator": False, "fused": False, "tap_grad": False}
 
 
 def _compile_child(device: str, overrides: dict, action_dim: int, batch_size: int, steps: int) -> None:
     """In a fresh process: time the first (compiling) step and ``steps`` later ones of a ``torch.compile``d
     training step (``_config`` with ``overrides``), printed as JSON."""
     overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}  # JSON gave lists
-    config = _config(device, action_dim, overrides["image_size"], **overrides, use_compile=True)
+    config = _config(device, action_dim, overrides["image_size"], **overrides, compile_model=True)
     step, _ = _train_setup(config, batch_size, device, overrides["image_size"])
     start = time.perf_counter()
     step()
@@ -380,15 +404,15 @@ def _compile_child(device: str, overrides: dict, action_dim: int, batch_size: in
 
 
 def _compile_cache_compare(device: str, overrides: dict, action_dim: int, batch_size: int = 16,
-                           steps: int = 3) -> dict:
+                           steps: int = 3, backend: str = "inductor") -> dict:
     """What ``torch.compile`` costs a new process: the compiled step in two child processes that share
     a new, empty inductor cache (``TORCHINDUCTOR_CACHE_DIR``). The first compiles from nothing (a first
     run on a machine); the second finds the first's compiled graphs on disk, as a ``--resume`` leg or
     an evaluation on the same machine does (inductor's FX-graph and AOTAutograd caches, on by default)."""
     rows = {}
     with tempfile.TemporaryDirectory(prefix="rt1_inductor_cache_") as cache:
-        env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache}
-        code = ("import json, sys; from lerobot_rt1.benchmark import _compile_child; "
+        env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache, "LEROBOT_RT1_COMPILE_BACKEND": backend}
+        code = (f"import json, sys; sys.path.insert(0, {str(HERE)!r}); from benchmark import _compile_child; "
                 f"_compile_child({device!r}, json.loads(sys.argv[1]), {action_dim}, {batch_size}, {steps})")
         for name in ("empty_cache", "warm_cache"):
             rows[name] = _child_json(code, json.dumps(overrides), env=env)
@@ -408,7 +432,7 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
             "device": device,
             "name": torch.cuda.get_device_name() if device.startswith("cuda") else _cpu_name(),
             "torch_threads": torch.get_num_threads(),
-            **({"native_bf16": torch.ops.mkldnn._is_mkldnn_bf16_supported()} if device == "cpu" else {}),
+            **({"native_bf16": cpu_has_fast_bfloat16()} if device == "cpu" else {}),
             "torch": torch.__version__,
         },
         "config": {"camera": "1 x 300x300", "history": config.n_obs_steps, "backbone": config.vision_backbone,
@@ -487,19 +511,19 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
         mw = _config(device, 4, MW_HW, **METAWORLD_CPU)
         mw_variants = {"fp32": mw, "bf16_amp": _copy(mw, use_amp=True)}
         if compile_rows:
-            mw_variants["fp32_compiled"] = _copy(mw, use_compile=True)
+            mw_variants["fp32_compiled"] = _copy(mw, compile_model=True)
             if device != "cpu" or result["machine"]["native_bf16"]:  # (emulated bf16 is several times slower)
-                mw_variants["bf16_amp_compiled"] = _copy(mw, use_compile=True, use_amp=True)
+                mw_variants["bf16_amp_compiled"] = _copy(mw, compile_model=True, use_amp=True)
         rows = result["train_metaworld_cpu"] = _train_compare(mw_variants, 16, train_repeats * 3, device, MW_HW)
         if compile_rows:
             rows["compile_cache"] = _compile_cache_compare(device, METAWORLD_CPU, 4)
         if device == "cpu":
             rows["allocator"] = _children_compare(
-                {"glibc_default": {"cpu_keep_freed_memory": False}, "keep_freed_memory": {}}, 2, train_repeats * 2)
+                {"glibc_default": {"allocator": False}, "keep_freed_memory": {}}, 2, train_repeats * 2)
             rows["depthwise_tap_grad"] = _train_compare(
-                {"onednn": _copy(mw, cpu_depthwise_tap_grad=False), "taps": mw}, 16, train_repeats * 3, device, MW_HW)
+                {"onednn": (mw, {"tap_grad": False}), "taps": mw}, 16, train_repeats * 3, device, MW_HW)
             rows["all_speedups"] = _children_compare({"none": SPEEDUPS_OFF, "defaults": {}}, 3, train_repeats * 2)
-        rows["optimizer"] = _train_compare({"default": _copy(mw, optimizer_fused=False), "fused": mw}, 16,
+        rows["optimizer"] = _train_compare({"default": (mw, {"fused": False}), "fused": mw}, 16,
                                            train_repeats * 3, device, MW_HW)
         rows["loss_curve"] = _loss_curve_match(mw, 16, 20, device, MW_HW)
         rows["profile_fp32"] = _profile_step(mw, 16, device, MW_HW)
@@ -508,7 +532,7 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
     if device.startswith("cuda") and "train_full_size" in sections:
         result["train_full_size_batch32"] = _train_compare(
             {"fp32": full, "bf16_amp": _copy(full, use_amp=True), "bf16_amp_compiled": _copy(full, use_amp=True,
-                                                                                          use_compile=True)},
+                                                                                          compile_model=True)},
             32, train_repeats * 3, device, hw)
 
     result["peak_memory"] = {"rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
@@ -574,7 +598,7 @@ def markdown_table(result: dict) -> str:
         if "allocator" in mw:
             alloc = mw["allocator"]
             speedup = alloc["keep_freed_memory"].get("speedup", alloc.get("speedup"))  # (older results: one level up)
-            rows.append(("  fp32 step, glibc's default malloc / `cpu_keep_freed_memory` (separate processes)",
+            rows.append(("  fp32 step, glibc's default malloc / `CPU_TRAINING_ENV` (separate processes)",
                          f"{alloc['glibc_default']['step_ms']} / {alloc['keep_freed_memory']['step_ms']} ms "
                          f"({speedup}x); page faults per step "
                          f"{alloc['glibc_default']['page_faults_per_step']:,} / "
@@ -582,7 +606,7 @@ def markdown_table(result: dict) -> str:
                          f"{alloc['glibc_default']['peak_rss_mb']} / {alloc['keep_freed_memory']['peak_rss_mb']} MB"))
         if "depthwise_tap_grad" in mw:
             taps = mw["depthwise_tap_grad"]
-            rows.append(("  fp32 step, oneDNN's / tap-by-tap depthwise weight gradient (`cpu_depthwise_tap_grad`)",
+            rows.append(("  fp32 step, oneDNN's / tap-by-tap depthwise weight gradient ",
                          f"{taps['onednn']['step_ms']} / {taps['taps']['step_ms']} ms ({taps['taps']['speedup']}x)"))
         if "all_speedups" in mw:
             both = mw["all_speedups"]
@@ -597,7 +621,7 @@ def markdown_table(result: dict) -> str:
                          f"cache {cc['cache_mb']} MB)"))
         if "optimizer" in mw:
             opt = mw["optimizer"]
-            rows.append(("  fp32 step, torch's default Adam / fused Adam (`optimizer_fused`)",
+            rows.append(("  fp32 step, torch's default Adam / fused Adam ",
                          f"{opt['default']['step_ms']} / {opt['fused']['step_ms']} ms ({opt['fused']['speedup']}x)"))
         rows += [
             ("  bf16 vs fp32 loss, 20 steps from the same weights: max relative gap",
@@ -636,6 +660,13 @@ def main() -> None:
     parser.add_argument("--output", help="also write the JSON here")
     parser.add_argument("--markdown", action="store_true", help="also print the README's Markdown table")
     args = parser.parse_args()
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        parser.error(f"--device {args.device}: CUDA is not available here")
+    if args.output and not Path(args.output).resolve().parent.is_dir():
+        parser.error(f"--output {args.output}: its folder does not exist")
+    for name in ("repeats", "steps", "train_repeats", "train_batch"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     result = run(args.device, args.repeats, args.steps, args.train_repeats, args.train_batch, args.agreement_steps,
                  args.compile, tuple(args.sections))
     text = json.dumps(result, indent=2)

@@ -1,7 +1,7 @@
 """Does RT-1 learn many tasks at once? One language-conditioned RT-1 on MetaWorld MT10, against LeRobot's
 ACT and Diffusion Policy trained on the same demonstrations.
 
-    MUJOCO_GL=egl python examples/metaworld_multitask.py             # the MT10 study -> results/metaworld_mt10
+    MUJOCO_GL=egl python studies/metaworld/metaworld_multitask.py   # the MT10 study -> results/mt10
 
 Stages, each cached under `--out`, so that running the same command again continues where a stopped
 run stopped; the results are rewritten after every finished training or evaluation from what exists,
@@ -22,7 +22,7 @@ policies and still reports what the others' finished runs hold, or, where their 
 5. `scaling`: RT-1 on one task from 10 / 25 / 50 / 100 demonstrations at a fixed number of steps
    (`--scaling-only` runs this stage alone, with no MT10 recording, and adds it to the existing results).
 
-The three-task round in `results/metaworld/` used `--tasks mt3 --config configs/metaworld_cpu.json
+The three-task round in `studies/metaworld/results/mt3/` used `--tasks mt3 --config configs/metaworld_cpu.json
 --policies rt1 act` of an earlier version of this script (see that folder's README).
 """
 
@@ -32,12 +32,16 @@ import argparse
 import json
 import shutil
 import statistics
+import sys
 import time
 from pathlib import Path
 
-from study_helpers import cli, first_and_last_frames, losses
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+sys.path.insert(0, str(EXAMPLES))  # the quickstart's recorder, evaluation wrapper and log readers
 
-REPO = Path(__file__).resolve().parents[1]
+from lerobot_outputs import cli, first_and_last_frames, losses  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[2]
 TASK_SETS = {
     "mt3": ["reach-v3", "button-press-topdown-v3", "drawer-close-v3"],
     "mt10": ["reach-v3", "push-v3", "pick-place-v3", "door-open-v3", "drawer-open-v3", "drawer-close-v3",
@@ -200,7 +204,7 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: i
             resize = [] if size is None else [f"--observation-size={size}"]
             if crop:
                 resize.append("--observation-crop=" + ",".join(map(str, crop)))
-            cli("python", str(Path(__file__).parent / "metaworld_eval.py"), *resize,
+            cli("python", str(EXAMPLES / "metaworld_eval.py"), *resize,
                 f"--max-episode-steps={max_steps}", f"--policy.path={checkpoint}", "--policy.device=cpu", *setting,
                 "--env.type=metaworld", f"--env.task={task}", f"--eval.n_episodes={episodes - len(successes)}",
                 "--eval.batch_size=1", f"--seed={first}", f"--output_dir={part}", log=part.parent / f"{part.name}.log")
@@ -443,7 +447,7 @@ def keep_reported(results: dict, previous: dict) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=REPO / "outputs/metaworld_mt10", help="datasets, runs, evaluations")
-    parser.add_argument("--results", type=Path, default=REPO / "results/metaworld_mt10", help="tables and plots")
+    parser.add_argument("--results", type=Path, default=Path(__file__).parent / "results/mt10", help="tables and plots")
     parser.add_argument("--tasks", nargs="+", default=["mt10"], help="task names, or mt3 / mt10")
     parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=list(POLICIES),
                         help="the policies to train and evaluate (finished runs of the others are still reported)")

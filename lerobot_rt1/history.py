@@ -1,0 +1,64 @@
+"""RT-1's history of frames: the closed-loop ring of per-frame tokens, and front-padding of short windows.
+
+Shapes: B environments, T = ``n_obs_steps`` frames, N tokens per frame, D token width, A action dims.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+class FrameHistory:
+    """The last T frames' tokens of each of B environments, so that each step encodes only its new frame.
+
+    An episode's first frame fills the whole history, as LeRobot's dataset pads the start of an episode.
+    A batch of another size starts a new history. The autoregressive ablation also keeps its past action
+    tokens and which of them are padding.
+    """
+
+    def __init__(self, length: int):
+        self.length = length
+        self.clear()
+
+    def clear(self) -> None:
+        self.tokens: Tensor | None = None  # (B, T, N, D)
+        self.actions: Tensor | None = None  # (B, T, A), autoregressive ablation only
+        self.actions_pad: Tensor | None = None  # (B, T)
+
+    def push(self, frame_tokens: Tensor) -> Tensor:
+        """Add each environment's new frame (B, 1, N, D); returns the history (B, T, N, D)."""
+        if self.tokens is None or self.tokens.shape[0] != frame_tokens.shape[0]:
+            self.tokens = frame_tokens.expand(-1, self.length, -1, -1).contiguous()
+            self.actions = self.actions_pad = None
+        else:
+            self.tokens = torch.cat([self.tokens[:, 1:], frame_tokens], dim=1)
+        return self.tokens
+
+    def action_window(self, action_dim: int) -> tuple[Tensor, Tensor]:
+        """Past action tokens shifted one step (B, T, A), the current step's zero, and their padding (B, T)."""
+        b, device = self.tokens.shape[0], self.tokens.device
+        actions = torch.zeros(b, self.length, action_dim, dtype=torch.long, device=device)
+        pad = torch.ones(b, self.length, dtype=torch.bool, device=device)
+        if self.actions is not None:
+            actions[:, :-1], pad[:, :-1] = self.actions[:, 1:], self.actions_pad[:, 1:]
+        pad[:, -1] = False
+        return actions, pad
+
+
+def pad_window(batch: dict[str, Tensor], keys: list[str], length: int, pad_key: str) -> dict[str, Tensor]:
+    """A batch whose windows (B, t, ...) of ``keys`` are shorter than ``length`` frames, front-padded by
+    repeating the first frame and flagged in ``pad_key`` (B, length), as LeRobot's dataset pads them."""
+    present = [k for k in keys if k in batch]
+    b, t = batch[present[0]].shape[:2]
+    if t == length:
+        return batch
+    if t > length:
+        raise ValueError(f"Got a window of {t} frames; this policy was built for n_obs_steps={length}.")
+    device = batch[present[0]].device
+    index = torch.clamp(torch.arange(length, device=device) - (length - t), min=0)
+    padded = {**batch, **{k: batch[k].index_select(1, index) for k in present}}
+    pad = batch.get(pad_key)
+    pad = torch.zeros(b, t, dtype=torch.bool, device=device) if pad is None else pad.bool()
+    padded[pad_key] = torch.cat([torch.ones(b, length - t, dtype=torch.bool, device=device), pad], dim=1)
+    return padded

@@ -1,0 +1,57 @@
+"""A checkpoint written by an earlier version (commit 6f84f8e, whose config had CPU settings as fields)
+loads with today's code, acts exactly as that code did, and its run resumes with ``lerobot-train``."""
+
+import json
+import re
+import sys
+from pathlib import Path
+
+import pytest
+from helpers import lerobot_cli, make_dataset
+
+sys.path.insert(0, str(Path(__file__).parent / "legacy"))
+from make_checkpoint import act  # noqa: E402
+from slim import materialize  # noqa: E402
+
+LEGACY = Path(__file__).parent / "legacy/checkpoint_6f84f8e"
+
+
+@pytest.fixture
+def legacy_run(tmp_path):
+    """The slimmed run rebuilt as ``<tmp>/run/checkpoints/000002``, ``last`` pointing at it."""
+    checkpoints = tmp_path / "run/checkpoints"
+    checkpoints.mkdir(parents=True)
+    materialize(LEGACY, checkpoints / "000002")
+    (checkpoints / "last").symlink_to("000002")
+    return tmp_path
+
+
+def test_saved_config_has_the_fields_of_that_version():
+    saved = json.loads((LEGACY / "pretrained_model/config.json").read_text())
+    assert {"use_compile", "compile_backend", "cpu_keep_freed_memory", "cpu_depthwise_tap_grad",
+            "optimizer_fused"} <= set(saved)
+
+
+def test_legacy_checkpoint_acts_identically(legacy_run):
+    from lerobot_rt1 import RT1Policy
+
+    checkpoint = legacy_run / "run/checkpoints/000002/pretrained_model"
+    expected = json.loads((LEGACY / "expected_actions.json").read_text())
+    assert act(checkpoint) == {"tokens": expected["tokens"], "actions": expected["actions"]}
+    config = RT1Policy.from_pretrained(checkpoint).config
+    assert config.compile_model is False and not hasattr(config, "cpu_keep_freed_memory")
+
+
+@pytest.mark.slow
+def test_legacy_run_resumes_with_lerobot_train(legacy_run):
+    make_dataset(legacy_run / "ds", n_episodes=3, episode_length=8)  # the run's dataset, made again
+    train_config = legacy_run / "run/checkpoints/000002/pretrained_model/train_config.json"
+    cfg = json.loads(train_config.read_text())
+    cfg["dataset"]["root"], cfg["output_dir"] = str(legacy_run / "ds"), str(legacy_run / "run")
+    train_config.write_text(json.dumps(cfg))
+    log = lerobot_cli("lerobot-train", f"--config_path={train_config}", "--resume=true", "--steps=3")
+    assert re.findall(r"step:(\d+) smpl", log) == ["3"]  # continued at step 3, from the restored state
+    saved = json.loads((legacy_run / "run/checkpoints/000003/pretrained_model/config.json").read_text())
+    assert saved["compile_model"] is False and "cpu_keep_freed_memory" not in saved
+    assert json.loads((legacy_run / "run/checkpoints/000003/pretrained_model/train_config.json").read_text())[
+        "optimizer"]["type"] == "rt1_adam"
