@@ -1,6 +1,7 @@
 """Registers RT-1 with LeRobot as soon as LeRobot's policy factory is imported.
 
-LeRobot's command lines discover plugins by distribution name, but library calls such as
+It also shortens one LeRobot warning (``_OneLineTorchcodecWarning``). LeRobot's command lines discover
+plugins by distribution name, but library calls such as
 ``lerobot.policies.factory.get_policy_class("rt1")`` do not. The ``lerobot_rt1_autoload.pth`` file
 installed next to this module imports it at interpreter start; it only adds an import hook (cheap),
 and ``lerobot_rt1`` itself is imported right after ``lerobot.policies.factory`` has loaded.
@@ -42,7 +43,21 @@ class _Finder(importlib.abc.MetaPathFinder):
         return spec
 
 
+class _OneLineTorchcodecWarning(logging.Filter):
+    """LeRobot warns, once per process, that torchcodec cannot be loaded (no FFmpeg libraries) and that it
+    decodes with PyAV instead, quoting every library it tried: ~60 lines before a command's first output.
+    The warning keeps its first and last line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        if "torchcodec" in message and message.count("\n") > 2:
+            lines = message.strip().splitlines()
+            record.msg, record.args = f"{lines[0]} [...] {lines[-1].replace(' (see the error above)', '')}", None
+        return True
+
+
 def install() -> None:
+    logging.getLogger("lerobot.utils.import_utils").addFilter(_OneLineTorchcodecWarning())
     if _TRIGGER in sys.modules or any(isinstance(f, _Finder) for f in sys.meta_path):
         return
     sys.meta_path.insert(0, _Finder())

@@ -65,8 +65,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None, help="training steps (default: the config's)")
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--eval-max-steps", type=int, default=None,
-                        help="end an unsolved episode after this many steps (default: plain lerobot-eval, 500); "
-                             "runs LeRobot's evaluation loop through metaworld_eval.py")
+                        help="end an unsolved episode after this many steps (default: MetaWorld's 500)")
     parser.add_argument("--seed", type=int, default=1000, help="training seed")
     parser.add_argument("--config", type=Path, default=REPO / "configs/quickstart.json")
     parser.add_argument("--dataset", type=Path, help="use this earlier recording instead of recording again")
@@ -108,13 +107,14 @@ def main() -> None:
 
     print(f"[3/4] Evaluating with lerobot-eval: {args.eval_episodes} episodes, seeds {EVAL_SEED}.."
           f"{EVAL_SEED + args.eval_episodes - 1}", flush=True)
-    capped = [] if args.eval_max_steps is None else [
-        "python", str(Path(__file__).parent / "metaworld_eval.py"), f"--max-episode-steps={args.eval_max_steps}"]
-    walls["eval_s"] = round(cli(*(capped or ["lerobot-eval"]), f"--policy.path={checkpoint}", "--policy.device=cpu",
-                                "--env.type=metaworld", f"--env.task={args.task}",
-                                f"--eval.n_episodes={args.eval_episodes}", "--eval.batch_size=1",
-                                f"--seed={EVAL_SEED}", f"--output_dir={out / 'eval'}", log=out / "eval.log",
-                                echo=True), 1)
+    # LeRobot's evaluation loop, through metaworld_eval.py: each video frame reuses the frame rendered for
+    # the policy instead of rendering the scene again (half the evaluation's time).
+    capped = [] if args.eval_max_steps is None else [f"--max-episode-steps={args.eval_max_steps}"]
+    walls["eval_s"] = round(cli("python", str(Path(__file__).parent / "metaworld_eval.py"), *capped,
+                                f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=metaworld",
+                                f"--env.task={args.task}", f"--eval.n_episodes={args.eval_episodes}",
+                                "--eval.batch_size=1", f"--seed={EVAL_SEED}", f"--output_dir={out / 'eval'}",
+                                log=out / "eval.log", echo=True), 1)
     info = json.loads((out / "eval/eval_info.json").read_text())
     success = info["overall"]["pc_success"] / 100
     successes = episode_successes(info)
