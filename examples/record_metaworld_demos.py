@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
-from datasets.utils.logging import disable_progress_bar
+from datasets import disable_progress_bars
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.envs.metaworld import TASK_DESCRIPTIONS, MetaworldEnv
 from tqdm import tqdm
@@ -128,7 +128,7 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
     continued from its last snapshot by the same call, with the same episodes and seeds as if it had
     not stopped. The snapshot is removed once ``root`` is finished.
     """
-    disable_progress_bar()  # the datasets library's bar after every saved episode
+    disable_progress_bars()  # the datasets library's bar after every saved episode
     counts = episodes if isinstance(episodes, dict) else dict.fromkeys(tasks, episodes)
     if sorted(counts) != sorted(tasks):
         raise ValueError(f"episode counts are for {sorted(counts)}, the tasks are {sorted(tasks)}")

@@ -8,9 +8,8 @@ from dataclasses import dataclass, field
 from functools import cache
 from typing import Any
 
-import draccus
+import draccus.parsers.decoding as _draccus_decoding
 import torch
-from draccus.parsers.decoding import decode_choice_class, get_decoding_fn
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import FeatureType
 from lerobot.optim import AdamConfig, OptimizerConfig
@@ -316,14 +315,20 @@ def upgrade_saved_fields(saved: dict[str, Any]) -> dict[str, Any]:
     return saved
 
 
-def _decode(cls: type, raw: Any, path) -> PreTrainedConfig:
-    """draccus' own decoding of policy configs, after ``upgrade_saved_fields`` for an RT-1 one."""
-    if isinstance(raw, dict) and (cls is RT1Config or raw.get("type") == RT1Config.get_choice_name(RT1Config)):
-        raw = upgrade_saved_fields(raw)
-    return decode_choice_class(cls, raw, path)
+def _upgrading(decode_dataclass):
+    """draccus' decoding of dataclasses, after ``upgrade_saved_fields`` for an RT1Config. ``config.json`` and
+    ``train_config.json``'s policy both pass here. (draccus' own hook, ``decode.register``, would make the
+    config one opaque value for the command line, losing ``--policy.<field>``.)"""
+
+    def decode(cls: type, raw: Any, path=()) -> Any:
+        if isinstance(cls, type) and issubclass(cls, RT1Config) and isinstance(raw, dict):
+            raw = upgrade_saved_fields(raw)
+        return decode_dataclass(cls, raw, path)
+
+    decode.upgrades_rt1 = True
+    return decode
 
 
-# ``config.json`` is decoded as RT1Config, ``train_config.json``'s policy as PreTrainedConfig: both pass here.
-draccus.decode.register(RT1Config, _decode, include_subclasses=True)
-draccus.decode.register(PreTrainedConfig, _decode, include_subclasses=True)
-get_decoding_fn.cache_clear()
+if not getattr(_draccus_decoding.decode_dataclass, "upgrades_rt1", False):
+    _draccus_decoding.decode_dataclass = _upgrading(_draccus_decoding.decode_dataclass)
+    _draccus_decoding.get_decoding_fn.cache_clear()

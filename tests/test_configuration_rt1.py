@@ -1,4 +1,5 @@
 import copy
+import dataclasses
 import json
 from pathlib import Path
 
@@ -23,19 +24,23 @@ def test_defaults_are_rt1():
     assert c.observation_delta_indices == c.action_delta_indices == [-5, -4, -3, -2, -1, 0]
     assert c.reward_delta_indices is None
     optimizer = c.get_optimizer_preset()
-    assert (optimizer.type, optimizer.lr, optimizer.eps, optimizer.fused) == ("rt1_adam", 1e-4, 1e-7, True)
+    assert (optimizer.type, optimizer.lr, optimizer.eps, optimizer.fused) == ("rt1_adam", 1e-4, 1e-7, None)
     assert c.pretrained_backbone_weights == "EfficientNet_B3_Weights.IMAGENET1K_V1"
 
 
 def test_fused_adam_preset_matches_torch_default():
-    # the preset's fused Adam makes the same updates as torch's default (for-loop) Adam, up to rounding
+    # the preset chooses fused Adam by itself on CPU floats, the same updates as torch's default
+    # (for-loop) Adam up to rounding; fused=False forces that default
     torch.manual_seed(0)
     models = [torch.nn.Sequential(torch.nn.Linear(8, 16), torch.nn.LayerNorm(16), torch.nn.Linear(16, 4))]
     models.append(copy.deepcopy(models[0]))
-    fused, plain = (tiny_config(optimizer_fused=f, optimizer_lr=1e-2) for f in (True, False))
-    optimizers = [fused.get_optimizer_preset().build(models[0].parameters()),
-                  plain.get_optimizer_preset().build(models[1].parameters())]
+    preset = tiny_config(optimizer_lr=1e-2).get_optimizer_preset()
+    plain = copy.deepcopy(preset)
+    plain.fused = False
+    optimizers = [preset.build(models[0].parameters()), plain.build(models[1].parameters())]
     assert optimizers[0].defaults["fused"] is True and not optimizers[1].defaults["fused"]
+    param_groups = [{"params": list(models[0][0].parameters())}, {"params": list(models[0][2].parameters())}]
+    assert preset.build(param_groups).defaults["fused"] is True  # parameter groups too
     x, start = torch.randn(32, 8), copy.deepcopy(models[0])
     for _ in range(20):
         for model, optimizer in zip(models, optimizers, strict=True):
@@ -75,6 +80,13 @@ def test_bad_field_values_fail_at_construction():
         RT1Config(discrete_action_dims=[0], discrete_action_classes=[])
     with pytest.raises(ValueError, match="EfficientNet"):
         RT1Config(vision_backbone="resnet18")
+
+
+def test_fields_are_the_model_and_its_recipe():
+    names = {f.name for f in dataclasses.fields(RT1Config)}
+    assert {"compile_model", "random_shift", "optimizer_lr", "num_bins"} <= names
+    assert not names & {"use_compile", "compile_backend", "cpu_keep_freed_memory", "cpu_depthwise_tap_grad",
+                        "optimizer_fused"}
 
 
 def test_config_json_round_trip(tmp_path):

@@ -1,10 +1,14 @@
-import json
+
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
 from helpers import tiny_config
 
-from lerobot_rt1 import RT1Config, RT1Policy
+from lerobot_rt1 import RT1Policy
 from lerobot_rt1.film import FiLM
 from lerobot_rt1.film_efficientnet import FiLMEfficientNet, RT1Conv2d, token_grid
 
@@ -131,7 +135,10 @@ def test_encoder_gradients_with_and_without_depthwise_tap_grad(amp):
     # B0 at 96x96: its 5x5 stage runs on 3x3 maps, where the tap-by-tap weight gradient is used
     torch.manual_seed(0)
     kwargs = dict(backbone="efficientnet_b0", out_dim=16, image_size=(96, 96), stochastic_depth=0.0)
-    taps, onednn = FiLMEfficientNet(**kwargs, cpu_tap_grad=True), FiLMEfficientNet(**kwargs, cpu_tap_grad=False)
+    taps, onednn = FiLMEfficientNet(**kwargs), FiLMEfficientNet(**kwargs)
+    for module in onednn.modules():
+        if isinstance(module, RT1Conv2d):
+            module.cpu_tap_grad = False
     for film in taps.films:  # conditioned, so FiLM's gradients are not zero
         torch.nn.init.normal_(film.mult.weight, std=0.01)
     onednn.load_state_dict(taps.state_dict())
@@ -149,11 +156,13 @@ def test_encoder_gradients_with_and_without_depthwise_tap_grad(amp):
         assert ((grad - grads[1][name]).abs().max() / scale) < (0.05 if amp else 1e-3), name
 
 
-def test_depthwise_tap_grad_is_a_saved_config_default(tmp_path):
-    assert RT1Config(device="cpu").cpu_depthwise_tap_grad is True
-    for enabled in (True, False):
-        config = tiny_config(cpu_depthwise_tap_grad=enabled)
-        tapped = [m for m in RT1Policy(config).modules() if isinstance(m, RT1Conv2d) and m.cpu_tap_grad]
-        assert bool(tapped) == enabled and all(m.groups == m.in_channels and m.stride == (1, 1) for m in tapped)
-        config._save_pretrained(tmp_path)
-        assert json.loads((tmp_path / "config.json").read_text())["cpu_depthwise_tap_grad"] is enabled
+def test_depthwise_tap_grad_is_automatic_and_can_be_turned_off():
+    # on by default for every stride-1 depthwise conv; LEROBOT_RT1_DEPTHWISE_TAP_GRAD=0 leaves them to oneDNN
+    tapped = [m for m in RT1Policy(tiny_config()).modules() if isinstance(m, RT1Conv2d) and m.cpu_tap_grad]
+    assert tapped and all(m.groups == m.in_channels and m.stride == (1, 1) for m in tapped)
+    code = ("from helpers import tiny_config; from lerobot_rt1 import RT1Policy; "
+            "from lerobot_rt1.film_efficientnet import RT1Conv2d; "
+            "print(sum(isinstance(m, RT1Conv2d) and m.cpu_tap_grad for m in RT1Policy(tiny_config()).modules()))")
+    env = {**os.environ, "LEROBOT_RT1_DEPTHWISE_TAP_GRAD": "0", "PYTHONPATH": str(Path(__file__).parent)}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.strip().splitlines()[-1] == "0"

@@ -55,3 +55,18 @@ def test_legacy_run_resumes_with_lerobot_train(legacy_run):
     assert saved["compile_model"] is False and "cpu_keep_freed_memory" not in saved
     assert json.loads((legacy_run / "run/checkpoints/000003/pretrained_model/train_config.json").read_text())[
         "optimizer"]["type"] == "rt1_adam"
+
+
+def test_policy_fields_stay_command_line_options(legacy_run, tmp_path):
+    # upgrading saved configs must not turn the policy into one opaque value for draccus: --policy.<field>
+    # still parses, for a new run and over a saved checkpoint (lerobot-eval --policy.path=... --policy.x=...)
+    import draccus
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.configs.train import TrainPipelineConfig
+
+    checkpoint = legacy_run / "run/checkpoints/000002/pretrained_model"
+    config = PreTrainedConfig.from_pretrained(checkpoint, cli_overrides=["--use_amp=true", "--dropout=0.0"])
+    assert (config.use_amp, config.dropout, config.compile_model) == (True, 0.0, False)
+    train = draccus.parse(TrainPipelineConfig, args=["--policy.type=rt1", "--policy.use_amp=true",
+                                                     "--policy.num_layers=3", "--dataset.repo_id=x/y"])
+    assert (train.policy.use_amp, train.policy.num_layers) == (True, 3)

@@ -39,18 +39,27 @@ def test_frames_of_any_size_or_aspect_are_resized(policy, hw):
     assert action.shape == (2, 3) and action.dtype == torch.long
 
 
-def test_uint8_and_channel_last_frames_are_handled(policy):
+def test_uint8_and_channel_last_frames_are_handled_by_the_preprocessor(policy):
+    pre, _ = make_rt1_pre_post_processors(policy.config, dataset_stats=stats())
     frame = torch.rand(1, 3, 48, 64)
-    policy.reset()
-    reference = policy.select_action(obs(frame))
     as_uint8 = (frame * 255).round().byte()
-    policy.reset()
-    assert torch.equal(policy.select_action(obs(as_uint8)), policy.select_action(obs(as_uint8.float() / 255)))
-    policy.reset()
-    assert torch.equal(policy.select_action(obs(frame.permute(0, 2, 3, 1))), reference)  # HWC
-    with pytest.raises(ValueError, match="3 \\(RGB\\) channels"):
-        policy.select_action(obs(torch.rand(1, 4, 48, 64)))
-    with pytest.raises(ValueError, match=r"must be \(B, 3, H, W\)"):
+
+    def act(image):
+        policy.reset()
+        return policy.select_action(pre({CAM: image, "task": ["push the block"]}))
+
+    reference = act(as_uint8.float() / 255)
+    assert torch.equal(act(as_uint8), reference)
+    assert torch.equal(act(as_uint8.permute(0, 2, 3, 1)), reference)  # HWC, uint8
+    assert torch.equal(act(as_uint8[0].permute(1, 2, 0)), reference)  # one unbatched HWC frame
+    with pytest.raises(ValueError, match=r"`observation.images.cam` must have 3 \(RGB\) channels"):
+        pre({CAM: torch.rand(1, 4, 48, 64), "task": ["x"]})
+    with pytest.raises(TypeError, match="float in \\[0, 1\\] or uint8, got torch.int32"):
+        pre({CAM: torch.zeros(1, 3, 48, 64, dtype=torch.int32), "task": ["x"]})
+    # the policy itself names what it expects, and where the conversion lives
+    with pytest.raises(ValueError, match=r"must be float \(B, 3, H, W\).*preprocessor converts"):
+        policy.select_action(obs(as_uint8))
+    with pytest.raises(ValueError, match=r"must be float \(B, 3, H, W\)"):
         policy.select_action(obs(torch.rand(3, 48, 64)))
 
 
@@ -141,12 +150,12 @@ def test_memory_stays_flat_over_a_long_rollout():
         for _ in range(200):
             policy.select_action(frame)
         tensors, rss = live_tensors(), current_rss_bytes()
-        shape = policy._frame_tokens.shape
+        shape = policy.history.tokens.shape
         for _ in range(1000):
             policy.select_action(frame)
         assert live_tensors() == tensors
         assert current_rss_bytes() - rss < 8 * 2**20
-    assert policy._frame_tokens.shape == shape == (1, 6, 4, 32)
+    assert policy.history.tokens.shape == shape == (1, 6, 4, 32)
 
 
 # ---- checkpoints -----------------------------------------------------------------------------
@@ -211,9 +220,12 @@ def test_loading_never_downloads_backbone_weights(checkpoint, tmp_path, monkeypa
     (path / "config.json").write_text(json.dumps(config))
 
     def no_download(*args, **kwargs):
-        raise AssertionError("a download was attempted")
+        raise ConnectionError("a download was attempted")
 
-    monkeypatch.setattr("torch.hub.load_state_dict_from_url", no_download)
+    # the name torchvision's weights enums call, so that the guard is seen to intercept a download
+    monkeypatch.setattr("torchvision.models._api.load_state_dict_from_url", no_download)
+    with pytest.raises(Exception, match="a download was attempted"):
+        RT1Policy(tiny_config(pretrained_backbone_weights="EfficientNet_B0_Weights.IMAGENET1K_V1"))
     policy = RT1Policy.from_pretrained(path)
     assert policy.config.pretrained_backbone_weights == "EfficientNet_B0_Weights.IMAGENET1K_V1"
 

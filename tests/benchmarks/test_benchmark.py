@@ -1,0 +1,114 @@
+"""The benchmark (``benchmarks/benchmark.py``): its rows run, its comparisons measure what they say."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+from helpers import TINY, tiny_config
+
+from lerobot_rt1 import RT1Policy
+
+BENCHMARKS = Path(__file__).parents[2] / "benchmarks"
+sys.path.insert(0, str(BENCHMARKS))
+import benchmark as bench  # noqa: E402
+
+HW = (48, 64)
+
+
+def test_allocator_settings_remove_the_page_faults_of_each_training_step():
+    # each variant in its own process (glibc reads the settings at start), CPU-sized RT-1 at the
+    # benchmark's batch 16 (at batch 4 glibc's own threshold sometimes settles and the faults vanish)
+    rows = bench._children_compare({"glibc_default": {"allocator": False}, "keep_freed_memory": {}},
+                                   rounds=1, steps=2, batch_size=16)
+    default, keep = rows["glibc_default"], rows["keep_freed_memory"]
+    assert not default["in_effect"] and keep["in_effect"]
+    assert default["page_faults_per_step"] > 5_000, default  # glibc hands the step's memory back each time
+    assert keep["page_faults_per_step"] < default["page_faults_per_step"] / 10, rows
+
+
+def test_settings_reach_the_step():
+    config = tiny_config(image_shape=(3, *HW))
+    _, policy = bench._train_setup(config, 2, "cpu", HW, {"tap_grad": False})
+    from lerobot_rt1.film_efficientnet import RT1Conv2d
+
+    assert not any(m.cpu_tap_grad for m in policy.modules() if isinstance(m, RT1Conv2d))
+
+
+def test_markdown_table_of_one_section():
+    # the committed CPU-sized-training-only result (`--sections train_metaworld_cpu`) and the full one
+    results = BENCHMARKS / "results"
+    part = bench.markdown_table(json.loads((results / "benchmark_cpu_train.json").read_text()))
+    assert part.startswith("RT-1 on cpu") and "glibc's default malloc" in part and "select_action" not in part
+    assert "torch's default Adam / fused Adam" in part
+    amd = bench.markdown_table(json.loads((results / "benchmark_cpu_train_amd.json").read_text()))
+    assert "tap-by-tap depthwise weight gradient" in amd and "the speed-ups off / on" in amd
+    assert "(1.22x); page faults" in amd  # the allocator row of the newer layout (speed-up per variant)
+    full = bench.markdown_table(json.loads((results / "benchmark_cpu.json").read_text()))
+    assert full.startswith("Full-size RT-1") and "`select_action` p50" in full and "full size, batch 2" in full
+
+
+def test_command_line_errors_are_one_line(tmp_path):
+    import subprocess
+
+    for args, message in ((["--device", "cuda:7"], "CUDA is not available"),
+                          (["--output", str(tmp_path / "no/such/dir/x.json")], "its folder does not exist"),
+                          (["--repeats", "0"], "--repeats must be >= 1")):
+        proc = subprocess.run([sys.executable, str(BENCHMARKS / "benchmark.py"), *args], capture_output=True,
+                              text=True)
+        assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_bf16_loss_curve_tracks_fp32():
+    config = tiny_config(image_shape=(3, *HW), optimizer_lr=1e-3)
+    curves = bench._loss_curve_match(config, batch_size=4, steps=12, device="cpu", hw=HW)
+    for name in ("fp32", "bf16_amp"):
+        assert curves[name][-1] < curves[name][0] - 0.5, curves  # both learn the fixed batch
+    assert curves["max_relative_gap"] < 0.02, curves
+
+
+def test_benchmark_times_compilation_in_new_processes_sharing_one_cache():
+    tiny = {k: v for k, v in TINY.items() if k not in ("device", "pretrained_backbone_weights")}
+    overrides = {**tiny, "image_size": HW}
+    rows = bench._compile_cache_compare("cpu", overrides, 3, batch_size=2, steps=1, backend="eager")
+    assert set(rows) == {"batch_size", "empty_cache", "warm_cache", "cache_mb"} and rows["batch_size"] == 2
+    assert set(rows["empty_cache"]) == set(rows["warm_cache"]) == {"first_step_s", "step_ms"}
+    table = bench.markdown_table({"machine": {"device": "cpu", "name": "x", "torch_threads": 1, "torch": "t"},
+                                  "train_metaworld_cpu": {"batch_size": 2, "compile_cache": rows,
+                                                          "loss_curve": {"max_relative_gap": 0.0},
+                                                          "phases_fp32_ms": dict.fromkeys(
+                                                              ["data_loading", "preprocessor", "forward",
+                                                               "backward", "optimizer"], 1.0),
+                                                          "profile_fp32": {"share_by_operator": {}},
+                                                          "profile_bf16_amp": {"share_by_operator": {}}},
+                                  "peak_memory": {"rss_mb": 1.0}, "params": {"total": 1}})
+    assert f"{rows['empty_cache']['first_step_s']} / {rows['warm_cache']['first_step_s']} s" in table
+
+
+def test_benchmark_child_failure_shows_its_traceback():
+    code = "import json, sys; print('noise'); print(json.dumps({'n': int(sys.argv[1])}))"
+    assert bench._child_json(code, "3") == {"n": 3}  # the last line of its output
+    with pytest.raises(RuntimeError, match=r"(?s)status 1:.*ValueError: no such config field 'width'"):
+        bench._child_json("raise ValueError(\"no such config field 'width'\")")
+
+
+@pytest.mark.parametrize("amp", [False, True])
+def test_benchmark_training_rows_run(amp):
+    config = tiny_config(image_shape=(3, *HW), use_amp=amp)
+    rows = bench._train_compare({"a": config, "b": (bench._copy(config, dropout=0.0), {"fused": False})}, 2, 2,
+                                "cpu", HW)
+    assert rows["b"]["speedup"] == round(rows["a"]["step_ms"] / rows["b"]["step_ms"], 2)  # a ratio of this run
+    profile = bench._profile_step(config, 2, "cpu", HW)
+    assert abs(sum(profile["share_by_operator"].values()) - 1) < 0.01
+    assert profile["share_by_operator"]["depthwise conv"] > 0
+
+
+def test_benchmark_phases_and_agreement_run():
+    config = tiny_config(image_shape=(3, *HW))
+    phases = bench._phases(config, 2, 2, "cpu", HW)
+    assert set(phases) == {"data_loading", "preprocessor", "forward", "backward", "optimizer"}
+    policy = RT1Policy(config).eval()
+    agreement = bench._agreement(policy, 8, "cpu", HW)
+    assert agreement["steps"] == 8 and set(agreement["fp32"]) == set(agreement["bf16"]) >= {"p50_ms", "p90_ms"}
