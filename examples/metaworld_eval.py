@@ -18,6 +18,8 @@ Every other argument is `lerobot-eval`'s, and LeRobot's own evaluation loop runs
   antialiasing, other pixels than the demonstrations'. The videos keep the full frame.
   `--observation-crop=TOP,LEFT,HEIGHT,WIDTH` keeps that window of the frame before the resize, as
   `record_metaworld_demos.py --crop` did.
+- `--no-shadows` renders without MuJoCo's shadows and reflections, as `record_metaworld_demos.py
+  --no-shadows` recorded (about 4x cheaper a frame on a CPU).
 - `--max-episode-steps=N` ends an episode after N steps instead of MetaWorld's fixed 500 (LeRobot
   0.6.1's `--env.episode_length` does not reach `MetaworldEnv`). A solved episode ends when it is
   solved either way, so a cap changes only how long a failure may keep trying; use the same cap for
@@ -32,21 +34,22 @@ from pathlib import Path
 from lerobot.envs.metaworld import MetaworldEnv
 
 sys.path.insert(0, str(Path(__file__).parent))
-from record_metaworld_demos import resize  # noqa: E402
+from record_metaworld_demos import render_without_shadows, resize  # noqa: E402
 
 
 def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: int | None = None,
-                        crop: tuple[int, int, int, int] | None = None) -> None:
+                        crop: tuple[int, int, int, int] | None = None, shadows: bool = True) -> None:
     """Change ``MetaworldEnv`` in this process (and the env workers it forks): ``render()`` returns the
     full frame of the latest observation instead of rendering again, episodes last at most
     ``max_episode_steps`` (None: MetaWorld's 500), and the ``pixels`` observation is resized to
     ``observation_size`` squared (None: 480x480 as rendered), from the window ``crop`` = (top, left,
-    height, width) of the frame (None: all of it)."""
+    height, width) of the frame (None: all of it); ``shadows=False`` renders as ``render_without_shadows``."""
     if crop is not None and observation_size is None:
         raise ValueError("a crop needs an observation size to resize the window to")
     if not hasattr(MetaworldEnv, "_lerobot_methods"):
-        MetaworldEnv._lerobot_methods = (MetaworldEnv.__init__, MetaworldEnv._format_raw_obs, MetaworldEnv.render)
-    init, format_obs, render_scene = MetaworldEnv._lerobot_methods
+        MetaworldEnv._lerobot_methods = (MetaworldEnv.__init__, MetaworldEnv._format_raw_obs, MetaworldEnv.render,
+                                         MetaworldEnv._ensure_env)
+    init, format_obs, render_scene, ensure_env = MetaworldEnv._lerobot_methods
 
     def __init__(self, *args, **kwargs):
         if observation_size is not None:
@@ -54,6 +57,12 @@ def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: 
         init(self, *args, **kwargs)
         if max_episode_steps is not None:
             self._max_episode_steps = max_episode_steps
+
+    def _ensure_env(self):
+        first = self._env is None
+        ensure_env(self)
+        if first and not shadows:
+            render_without_shadows(self)
 
     def _format_raw_obs(self, raw_obs):
         observation = format_obs(self, raw_obs)
@@ -67,20 +76,24 @@ def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: 
         return frame if frame is not None else render_scene(self)
 
     MetaworldEnv.__init__, MetaworldEnv._format_raw_obs, MetaworldEnv.render = __init__, _format_raw_obs, render
+    MetaworldEnv._ensure_env = _ensure_env
 
 
 def restore_metaworld_env() -> None:
     """Undo ``patch_metaworld_env`` in this process (envs made from now on are LeRobot's own again)."""
     if hasattr(MetaworldEnv, "_lerobot_methods"):
-        MetaworldEnv.__init__, MetaworldEnv._format_raw_obs, MetaworldEnv.render = MetaworldEnv._lerobot_methods
+        (MetaworldEnv.__init__, MetaworldEnv._format_raw_obs, MetaworldEnv.render,
+         MetaworldEnv._ensure_env) = MetaworldEnv._lerobot_methods
 
 
 def main(argv: list[str]) -> None:
     options = {"--max-episode-steps": None, "--observation-size": None}
-    crop, rest = None, []
+    crop, shadows, rest = None, True, []
     for arg in argv:
         name, _, value = arg.partition("=")
-        if name == "--observation-crop":
+        if name == "--no-shadows":
+            shadows = False
+        elif name == "--observation-crop":
             parts = value.split(",")
             if len(parts) != 4 or not all(p.isdigit() for p in parts):
                 raise SystemExit(f"--observation-crop must be TOP,LEFT,HEIGHT,WIDTH (4 integers), got {value!r}")
@@ -93,7 +106,7 @@ def main(argv: list[str]) -> None:
             rest.append(arg)
     if crop is not None and options["--observation-size"] is None:
         raise SystemExit("--observation-crop needs --observation-size (the size the window is resized to)")
-    patch_metaworld_env(options["--max-episode-steps"], options["--observation-size"], crop)
+    patch_metaworld_env(options["--max-episode-steps"], options["--observation-size"], crop, shadows)
     from lerobot.scripts.lerobot_eval import main as lerobot_eval
 
     sys.argv = [sys.argv[0], *rest]

@@ -15,9 +15,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import time
 from pathlib import Path
+
+os.environ.setdefault("HF_DATASETS_DISABLE_PROGRESS_BARS", "1")  # before LeRobot imports datasets (the recorder)
 
 from lerobot_outputs import cli, episode_successes, frame_sheet, losses
 
@@ -87,7 +90,8 @@ def main() -> None:
         print(f"[1/4] Recording {episodes} scripted-expert demonstrations of {args.task} ({size}x{size} frames)",
               flush=True)
         t = time.time()
-        recording = record(dataset, [args.task], episodes, size, max_steps=200, seed=0, verbose=False)
+        recording = record(dataset, [args.task], episodes, size, max_steps=200, seed=0, verbose=False,
+                           shadows=False)
         walls["record_s"] = round(time.time() - t, 1)
         print(f"      {walls['record_s']:.0f} s", flush=True)
     else:
@@ -107,10 +111,10 @@ def main() -> None:
 
     print(f"[3/4] Evaluating with lerobot-eval: {args.eval_episodes} episodes, seeds {EVAL_SEED}.."
           f"{EVAL_SEED + args.eval_episodes - 1}", flush=True)
-    # LeRobot's evaluation loop, through metaworld_eval.py: each video frame reuses the frame rendered for
-    # the policy instead of rendering the scene again (half the evaluation's time).
+    # LeRobot's evaluation loop, through metaworld_eval.py: rendered without shadows and reflections as the
+    # demonstrations were, and each video frame reuses the frame rendered for the policy.
     capped = [] if args.eval_max_steps is None else [f"--max-episode-steps={args.eval_max_steps}"]
-    walls["eval_s"] = round(cli("python", str(Path(__file__).parent / "metaworld_eval.py"), *capped,
+    walls["eval_s"] = round(cli("python", str(Path(__file__).parent / "metaworld_eval.py"), "--no-shadows", *capped,
                                 f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=metaworld",
                                 f"--env.task={args.task}", f"--eval.n_episodes={args.eval_episodes}",
                                 "--eval.batch_size=1", f"--seed={EVAL_SEED}", f"--output_dir={out / 'eval'}",

@@ -18,14 +18,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import time
 from pathlib import Path
 
+# No progress bar from the datasets library after every saved episode (LeRobot turns its bars back on
+# after each write; the environment variable outranks that). Read when datasets is first imported.
+os.environ.setdefault("HF_DATASETS_DISABLE_PROGRESS_BARS", "1")
+
+import mujoco
 import numpy as np
 import torch
 import torch.nn.functional as F
-from datasets import disable_progress_bars
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.envs.metaworld import TASK_DESCRIPTIONS, MetaworldEnv
 from tqdm import tqdm
@@ -50,6 +55,16 @@ def resize(frame: np.ndarray, size: int, crop: tuple[int, int, int, int] | None 
     return (x[0].permute(1, 2, 0) * 255).round().clamp(0, 255).byte().numpy()
 
 
+def render_without_shadows(env: MetaworldEnv) -> None:
+    """Make ``env`` render its scene without MuJoCo's shadows and floor reflections, from its first frame on:
+    the same objects and camera at a fraction of the CPU time of a software-rendered frame (~4x less on
+    2 cores). Recording and evaluation must then both render this way."""
+    env._ensure_env()
+    scene = env._env.mujoco_renderer._get_viewer("rgb_array").scn
+    scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+    scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+
+
 def episode_counts(tasks: list[str], default: int, overrides: list[str] | None = None) -> dict[str, int]:
     """{task: episodes}: ``default`` for each task, except ``overrides`` given as ``TASK=N`` strings."""
     counts = dict.fromkeys(tasks, default)
@@ -64,17 +79,18 @@ def episode_counts(tasks: list[str], default: int, overrides: list[str] | None =
 
 
 def _open_copy(root: Path, source: Path, tasks: list[str], size: int, max_steps: int, seed: int,
-               crop: tuple[int, int, int, int] | None) -> tuple[LeRobotDataset, dict]:
+               crop: tuple[int, int, int, int] | None, shadows: bool) -> tuple[LeRobotDataset, dict]:
     """Copy the recording ``source`` (finished, or a snapshot of an unfinished one) to ``root`` and open it
     for more episodes; returns it with ``source``'s summary."""
     summary_file = source / "recording_summary.json"
     if not summary_file.is_file():
         raise FileNotFoundError(f"{summary_file} not found: --extend needs a finished recording")
     summary = json.loads(summary_file.read_text())
-    theirs = (list(summary["tasks"]), summary["size"], summary.get("crop"), summary["max_steps"], summary["seed"])
-    ours = (tasks[:len(summary["tasks"])], size, list(crop) if crop else None, max_steps, seed)
+    theirs = (list(summary["tasks"]), summary["size"], summary.get("crop"), summary["max_steps"], summary["seed"],
+              summary.get("shadows", True))
+    ours = (tasks[:len(summary["tasks"])], size, list(crop) if crop else None, max_steps, seed, shadows)
     if theirs != ours:
-        raise ValueError(f"{source} was recorded with (tasks, size, crop, max_steps, seed) = {theirs}, "
+        raise ValueError(f"{source} was recorded with (tasks, size, crop, max_steps, seed, shadows) = {theirs}, "
                          f"not {ours}: it cannot be extended or continued with these settings")
     shutil.copytree(source, root)
     (root / "recording_summary.json").unlink()  # written again once the recording is finished
@@ -116,7 +132,7 @@ def _take_snapshot(dataset: LeRobotDataset, root: Path, summary: dict) -> LeRobo
 
 def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: int, max_steps: int, seed: int,
            verbose: bool = True, crop: tuple[int, int, int, int] | None = None, extend: Path | None = None,
-           snapshot_every: int = 10) -> dict:
+           snapshot_every: int = 10, shadows: bool = True) -> dict:
     """Record ``episodes`` successful expert episodes of each task (an int, or {task: n}) into ``root``.
 
     Attempt ``a`` of the ``i``-th task uses seed ``seed + 1000 * i + a``. ``extend``: start from a copy of
@@ -126,9 +142,9 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
     Every ``snapshot_every`` kept episodes and at the end of each task, the recording so far is copied to
     ``snapshot_dir(root)``; a recording that stopped (``root`` without ``recording_summary.json``) is
     continued from its last snapshot by the same call, with the same episodes and seeds as if it had
-    not stopped. The snapshot is removed once ``root`` is finished.
+    not stopped. The snapshot is removed once ``root`` is finished. ``shadows=False`` renders every frame
+    with ``render_without_shadows``.
     """
-    disable_progress_bars()  # the datasets library's bar after every saved episode
     counts = episodes if isinstance(episodes, dict) else dict.fromkeys(tasks, episodes)
     if sorted(counts) != sorted(tasks):
         raise ValueError(f"episode counts are for {sorted(counts)}, the tasks are {sorted(tasks)}")
@@ -138,7 +154,7 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
     snapshot = _last_snapshot(root)
     if snapshot is not None:  # an interrupted recording: what it wrote after its last snapshot is dropped
         shutil.rmtree(root, ignore_errors=True)
-        dataset, summary = _open_copy(root, snapshot, tasks, size, max_steps, seed, crop)
+        dataset, summary = _open_copy(root, snapshot, tasks, size, max_steps, seed, crop, shadows)
         summary["resumed"] = summary.get("resumed", 0) + 1
         if verbose:
             print(f"Continuing the recording from {snapshot}: "
@@ -154,8 +170,10 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
                                         use_videos=False)
         summary = {"tasks": {}, "seed": seed, "size": size, "crop": list(crop) if crop else None,
                    "max_steps": max_steps, "wall_s": 0.0}
+        if not shadows:
+            summary["shadows"] = False
     else:
-        dataset, summary = _open_copy(root, Path(extend), tasks, size, max_steps, seed, crop)
+        dataset, summary = _open_copy(root, Path(extend), tasks, size, max_steps, seed, crop, shadows)
         if len(summary["tasks"]) != len(tasks):
             raise ValueError(f"{extend} holds the tasks {list(summary['tasks'])}, not {tasks}: --extend needs a "
                              "finished recording of the same tasks")
@@ -185,6 +203,8 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
         lengths = [before["mean_length"]] * len(seeds)  # only their mean is kept
 
         env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
+        if not shadows:
+            render_without_shadows(env)
         bar = tqdm(total=counts[task], initial=len(seeds), desc=f"Recording {task}", unit="episode")
         while len(seeds) < counts[task]:
             attempt = len(seeds) + len(skipped_seeds)  # every earlier attempt was kept or skipped
@@ -248,9 +268,12 @@ def main() -> None:
                         help="window of the 480x480 frame kept before resizing (default: the whole frame)")
     parser.add_argument("--max-steps", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-shadows", action="store_true",
+                        help="render without MuJoCo's shadows and reflections (~4x cheaper; evaluate the same way)")
     args = parser.parse_args()
     counts = episode_counts(args.tasks, args.episodes, args.task_episodes)
-    record(args.root, args.tasks, counts, args.size, args.max_steps, args.seed, crop=args.crop, extend=args.extend)
+    record(args.root, args.tasks, counts, args.size, args.max_steps, args.seed, crop=args.crop, extend=args.extend,
+           shadows=not args.no_shadows)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,9 @@
-"""RT-1: a thin LeRobot-facing ``RT1Policy`` around the pure ``RT1`` model.
+"""RT-1: the pure ``RT1`` network and ``RT1Policy``, LeRobot's face of it.
+
+A step's data flow, top to bottom: the preprocessor (``processor_rt1``: normalize, frames to float, embed
+the instruction, bin the actions) -> ``RT1Policy`` (checks the batch, keeps each env's ``FrameHistory``,
+the loss) -> ``RT1`` (frames -> tokens -> logits) -> action tokens (argmax) -> the postprocessor (un-bin,
+unnormalize).
 
 Shapes: B batch, T history frames, K cameras, N tokens per frame (K x 8 image tokens, plus one state
 token if enabled), A action dimensions, V bins per dimension, D token width.

@@ -6,6 +6,7 @@ import shutil
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from helpers import TASKS, lerobot_cli, make_dataset, train_args
@@ -51,7 +52,7 @@ def test_resume_continues_the_run(trained):
     (run / "checkpoints/last").symlink_to("000002")
     config = run / "checkpoints/000002/pretrained_model/train_config.json"
     cfg = json.loads(config.read_text())
-    assert cfg["optimizer"]["type"] == "rt1_adam" and cfg["optimizer"]["fused"] is True  # parsed again on resume
+    assert cfg["optimizer"]["type"] == "rt1_adam" and cfg["optimizer"]["fused"] is None  # parsed again on resume
     cfg["output_dir"] = str(run)
     config.write_text(json.dumps(cfg))
     log = lerobot_cli("lerobot-train", f"--config_path={config}", "--resume=true", "--steps=5")
@@ -169,18 +170,37 @@ def eval_info(output_dir: Path) -> dict:
     return info
 
 
-def test_pusht_record_train_eval(tmp_path):
+def recorded_actions(recordings: Path) -> list:
+    """The actions of every episode ``lerobot-eval --eval.recording=true`` recorded, one array per env."""
+    import pandas as pd
+
+    files = sorted(recordings.glob("**/data/**/*.parquet"))
+    assert files, f"no recording under {recordings}"
+    return [np.stack(pd.read_parquet(f)["action"].to_numpy()) for f in files]
+
+
+def test_pusht_record_train_eval_batched(tmp_path):
+    # two envs in one batch, the way a machine with 3+ cores runs lerobot-eval by default (its async env
+    # workers cannot import gym_pusht: --eval.use_async_envs=false, as the README says)
     sys.path.insert(0, str(EXAMPLES))
     from record_pusht_demos import record
 
     record(tmp_path / "pusht", episodes=3, max_steps=15, seed=0)
     lerobot_cli("lerobot-train", *train_args(tmp_path / "pusht", tmp_path / "run", steps=2))
+    checkpoint = tmp_path / "run/checkpoints/000002/pretrained_model"
     lerobot_cli(
-        "lerobot-eval", f"--policy.path={tmp_path / 'run/checkpoints/000002/pretrained_model'}",
-        "--policy.device=cpu", "--env.type=pusht", "--env.episode_length=8", "--eval.n_episodes=1",
-        "--eval.batch_size=1", f"--output_dir={tmp_path / 'eval'}",
+        "lerobot-eval", f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=pusht",
+        "--env.episode_length=8", "--eval.n_episodes=2", "--eval.batch_size=2", "--eval.use_async_envs=false",
+        "--eval.recording=true", f"--output_dir={tmp_path / 'eval'}",
     )
-    assert eval_info(tmp_path / "eval")["overall"]["n_episodes"] == 1
+    assert eval_info(tmp_path / "eval")["overall"]["n_episodes"] == 2
+    stats = json.loads((tmp_path / "pusht/meta/stats.json").read_text())["action"]
+    low, high = np.array(stats["min"]), np.array(stats["max"])
+    episodes = recorded_actions(tmp_path / "eval/recordings")
+    assert len(episodes) == 2
+    for actions in episodes:
+        assert actions.shape == (8, 2)  # every step of each env acted (its own history)
+        assert ((actions >= low - 1e-4) & (actions <= high + 1e-4)).all(), (actions, low, high)
 
 
 def test_aloha_eval(tmp_path):

@@ -102,3 +102,25 @@ def test_step_logits_argmax_is_select_action(checkpoint_and_dataset):
     logits = [policy.step_logits(f) for f in frames]
     for t, lg in zip(tokens, logits, strict=True):
         assert lg.shape == (2, 3, 256) and torch.equal(lg.argmax(-1), t)
+
+
+def test_command_lines_meet_bad_arguments_with_one_line(checkpoint_and_dataset, tmp_path):
+    import subprocess
+    import sys
+
+    checkpoint, dataset = checkpoint_and_dataset
+    cases = [
+        (["lerobot_rt1.visualize", "--checkpoint", "/nonexistent", "--dataset-root", str(dataset), "--out", "o"],
+         "--checkpoint /nonexistent: no such folder"),
+        (["lerobot_rt1.visualize", "--checkpoint", str(checkpoint), "--dataset-root", str(tmp_path), "--out", "o"],
+         "is not a LeRobotDataset folder"),
+        (["lerobot_rt1.visualize", "--checkpoint", str(checkpoint), "--dataset-root", str(dataset), "--out",
+          str(tmp_path / "o"), "--episode", "9"], "--episode 9 is out of range"),
+        (["lerobot_rt1.model_card", "--checkpoint", "/nonexistent"], "No config.json in /nonexistent"),
+        (["lerobot_rt1.model_card", "--checkpoint", str(checkpoint), "--eval-info", str(tmp_path / "none.json")],
+         "no such file"),
+    ]
+    for args, message in cases:
+        proc = subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True)
+        last = proc.stderr.strip().splitlines()[-1]
+        assert proc.returncode == 2 and message in last and "Traceback" not in proc.stderr, proc.stderr[-2000:]

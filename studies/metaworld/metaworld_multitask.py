@@ -257,19 +257,22 @@ def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int],
         for seed in seeds:
             observation, _ = env.reset(seed=seed)
             policy.reset()
+            ended = None
             for step in range(1, max_steps + 1):
                 batch = preprocess_observation({k: np.asarray(v)[None] for k, v in observation.items()})
                 batch["task"] = [instruction]
                 with torch.inference_mode():
                     action = post(policy.select_action(pre(batch)))[0].numpy()
-                observation, _, terminated, truncated, info = env.step(action)
+                (observation, _, terminated, truncated, info), ended = step_measuring_end(
+                    env, action, lambda: final_error(env, task) if task in GOAL_TASKS else {})
                 if info.get("is_success"):
                     solved_in.append(step)
                     break
                 if terminated or truncated:
                     break
             if task in GOAL_TASKS:  # where it ended, against the goal the camera shows as a dot
-                errors.append({"seed": seed, "success": bool(info.get("is_success")), **final_error(env, task)})
+                end = ended if ended is not None else final_error(env, task)  # (not reset: ran out of steps)
+                errors.append({"seed": seed, "success": bool(info.get("is_success")), **end})
         env.close()
     finally:  # a recording later in this process must get LeRobot's own full frames
         restore_metaworld_env()
@@ -281,6 +284,25 @@ def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int],
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
     return result
+
+
+def step_measuring_end(env, action, measure):
+    """``env.step(action)`` and, when the step ended the episode, ``measure()`` of the state it ended in
+    (else None): LeRobot's ``MetaworldEnv`` resets a terminated episode inside ``step``, so anything read
+    afterwards sees the next episode's scene."""
+    measured = []
+    reset = env.reset
+
+    def measure_then_reset(*args, **kwargs):
+        measured.append(measure())
+        return reset(*args, **kwargs)
+
+    env.reset = measure_then_reset
+    try:
+        result = env.step(action)
+    finally:
+        del env.reset  # the class's own method again
+    return result, (measured[0] if measured else None)
 
 
 def mean_success(evals: dict, tasks: list[str]) -> float | None:

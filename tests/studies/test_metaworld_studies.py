@@ -1,0 +1,283 @@
+"""The MetaWorld studies' scripts (``studies/metaworld/``) run as documented, at CI size."""
+
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+from lerobot_rt1.scheduling import lerobot_command
+
+pytestmark = pytest.mark.slow
+STUDY = Path(__file__).parents[2] / "studies/metaworld"
+EXAMPLES = Path(__file__).parents[2] / "examples"
+sys.path.insert(0, str(STUDY))
+
+
+def run(script: str, *args: str, timeout: int = 900) -> str:
+    """A study script in a subprocess, as documented; its output."""
+    return lerobot_command("python", str(STUDY / script), *args, timeout=timeout)
+
+
+def study_in_process(monkeypatch, capsys, *args: str) -> str:
+    """``metaworld_multitask.py`` run in this process (no ~15 s of imports); returns what it printed."""
+    sys.path.insert(0, str(EXAMPLES))
+    from metaworld_multitask import main
+
+    monkeypatch.setattr(sys, "argv", ["metaworld_multitask.py", *args])
+    capsys.readouterr()
+    main()
+    return capsys.readouterr().out
+
+
+MW_SMOKE = ["--tasks", "reach-v3", "--episodes=2", "--size=64", "--steps=2", "--batch-size=2", "--eval-episodes=1",
+            "--eval-max-steps=4", "--act-check=reach-v3", "--crop", "80", "100", "320", "320"]
+
+
+def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
+    # every stage of the MT10 study but data scaling (record, train RT-1 / ACT / Diffusion, evaluate each
+    # setting, the checks), CI-sized; then a second run reuses every stage instead of redoing it
+    args = [f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", *MW_SMOKE, "--swap", "reach-v3:push-v3",
+            "--seen", "reach-v3", "--scaling-demos"]
+    run("metaworld_multitask.py", *args)
+    results = json.loads((tmp_path / "res/results.json").read_text())
+    assert results["recording"]["tasks"]["reach-v3"]["episodes"] == 2
+    assert results["crop"] == results["recording"]["crop"] == [80, 100, 320, 320]
+    assert results["eval"] == {"episodes": 1, "max_steps": 4, "first_seed": 10_000}
+    for name, settings in (("rt1", ["default"]), ("act", ["chunk", "ensemble"]), ("diffusion", ["n8", "n2"])):
+        entry = results["policies"][name]
+        assert list(entry["eval"]) == settings and len(entry["loss_curve"]) >= 1
+        for setting in settings:
+            e = entry["eval"][setting]["reach-v3"]
+            assert e["episodes"] == 1 and e["seeds"] == [10_000] and e["max_steps"] == 4
+            assert entry["mean_success"][setting] == e["success"]
+            assert (tmp_path / f"res/frames/{name}_{setting}_reach-v3.jpg").stat().st_size > 1000
+    table = (tmp_path / "res/results.md").read_text()
+    [swap], [seen] = results["language_swap"], results["seen_vs_unseen"]
+    assert (swap["env_task"], swap["wrong_task"]) == ("reach-v3", "push-v3")
+    assert swap["right"]["instruction"] != swap["wrong"]["instruction"] and swap["right"]["max_steps"] == 4
+    assert seen["seen"]["seeds"] == results["recording"]["tasks"]["reach-v3"]["seeds"][:1]
+    assert seen["unseen"]["seeds"] == [10_000]
+    [ended] = seen["unseen"]["final_error"]
+    assert ended["seed"] == 10_000 and ended["along_ray_m"] <= ended["distance_m"] >= ended["across_ray_m"]
+    assert abs(ended["along_ray_m"] ** 2 + ended["across_ray_m"] ** 2 - ended["distance_m"] ** 2) < 1e-3
+    assert "along the camera ray" in table or ended["success"]
+    full = results["act_full_frames"]
+    assert full["task"] == "reach-v3" and full["episodes"] == 1 and "480x480 frames" in table
+    assert "scaling" not in results and "Data scaling" not in table  # no --scaling-demos: no scaling stage
+    assert "| reach-v3 | Reach a goal position |" in table and "ACT (ensemble)" in table and "Diffusion (n2)" in table
+    assert "capped at 4 steps" in table
+    assert (tmp_path / "res/results.png").stat().st_size > 10_000
+    again = study_in_process(monkeypatch, capsys, *args)
+    assert "$ " not in again  # all cached: no command line started
+    only_rt1 = study_in_process(monkeypatch, capsys, *args, "--policies", "rt1")  # reports the others' cached runs
+    assert "$ " not in only_rt1
+    assert json.loads((tmp_path / "res/results.json").read_text()) == results
+    study_in_process(monkeypatch, capsys, *args, "--until=train")  # stopped before evaluating: columns stay
+    assert json.loads((tmp_path / "res/results.json").read_text()) == results
+    # without the earlier outputs (another machine), the policies left out keep their reported columns and checks
+    for gone in ("rt1", "act", "checks_2", *(f"eval/{p.name}" for p in (tmp_path / "mw/eval").glob("[ra]*"))):
+        shutil.rmtree(tmp_path / "mw" / gone)
+    assert "$ " not in study_in_process(monkeypatch, capsys, *args, "--policies", "diffusion")
+    assert json.loads((tmp_path / "res/results.json").read_text()) == results
+    study_in_process(monkeypatch, capsys, *args, "--until=record")  # every policy asked for, none run yet
+    assert json.loads((tmp_path / "res/results.json").read_text()) == results
+    from metaworld_multitask import previous_results
+
+    assert previous_results(tmp_path / "res", {**results, "steps": 3}) == {}  # another study's are not kept
+    with pytest.raises(SystemExit, match="choose another --out"):  # never a recording of other counts
+        study_in_process(monkeypatch, capsys, *args, "--task-episodes", "reach-v3=3")
+    # a larger recording for a new run starts from this one and records only the third demonstration
+    study_in_process(monkeypatch, capsys, *MW_SMOKE, f"--out={tmp_path / 'mw3'}", f"--results={tmp_path / 'res3'}",
+                     "--task-episodes", "reach-v3=3", f"--extend-recording={tmp_path / 'mw/dataset'}", "--until=record")
+    recording = json.loads((tmp_path / "res3/results.json").read_text())["recording"]
+    assert recording["tasks"]["reach-v3"]["episodes"] == 3 and recording["extends"]["episodes"] == {"reach-v3": 2}
+    assert recording["tasks"]["reach-v3"]["seeds"][:2] == results["recording"]["tasks"]["reach-v3"]["seeds"]
+
+
+def test_metaworld_scaling_stage_alone(tmp_path, monkeypatch, capsys):
+    # the data-scaling stage on its own (`--scaling-only`, no MT10 recording) adds to a study's results;
+    # a stopped training resumes at its checkpoint; more evaluation episodes extend the finished ones
+    sys.path.insert(0, str(EXAMPLES))
+    from metaworld_multitask import write_results
+
+    alone_args = [*MW_SMOKE, "--scaling-demos", "1", "--scaling-steps=2", "--scaling-eval-episodes=1",
+                  f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", "--scaling-only", "--save-every=1",
+                  "--rt1-amp=off"]
+    with pytest.raises(SystemExit, match="does not exist: run the study first"):
+        study_in_process(monkeypatch, capsys, *alone_args)
+    study = {"tasks": ["reach-v3"], "instructions": {"reach-v3": "Reach a goal position"}, "steps": 2,
+             "batch_size": 2, "seed": 1000, "size": 64, "crop": None,
+             "eval": {"episodes": 1, "max_steps": 4, "first_seed": 10_000},
+             "recording": {"tasks": {"reach-v3": {"episodes": 2, "expert_failures_skipped": 0}}}, "policies": {},
+             "wall_s": {"record": 1.0, "train": {}, "eval": {}}}
+    write_results(study, tmp_path / "res")
+    before_scaling = json.loads((tmp_path / "res/results.json").read_text())
+    stale = tmp_path / "mw/scaling_reach-v3_runs/demos_1_train_resume_7.log"  # a leg of a run no longer there
+    stale.parent.mkdir(parents=True, exist_ok=True)
+    stale.write_text("step:1K smpl:2K loss:9.0\n")
+    study_in_process(monkeypatch, capsys, *alone_args)
+    assert not stale.exists()
+    alone = json.loads((tmp_path / "res/results.json").read_text())
+    assert not (tmp_path / "mw/dataset").exists() and set(alone["scaling"]["runs"]) == {"1"}
+    assert {k: v for k, v in alone.items() if k != "scaling"} == before_scaling
+    point = alone["scaling"]["runs"]["1"]
+    assert point["demos"] == 1 and point["episodes"] == 1 and point["seeds"] == [10_000] and point["train_step"] == 2
+    demos = tmp_path / "mw/scaling_reach-v3_runs/demos_1"
+    trained = json.loads((demos / "checkpoints/last/pretrained_model/train_config.json").read_text())
+    assert trained["dataset"]["episodes"] == [0]  # the first N demonstrations of the scaling recording
+    config = json.loads((Path(__file__).parents[2] / "configs/metaworld_mt10.json").read_text())
+    assert config["policy"]["use_amp"] is True and point["use_amp"] is False  # --rt1-amp=off overrides it
+    table = (tmp_path / "res/results.md").read_text()
+    assert "Data scaling, RT-1 on `reach-v3` alone, 64x64 frames, 2 steps in fp32" in table
+    with pytest.raises(SystemExit, match=r"holds 64 px demonstrations, crop \[80, 100, 320, 320\], not 48 px"):
+        study_in_process(monkeypatch, capsys, *alone_args, "--size=48")  # its recording is of other frames
+    # a run stopped after its periodic checkpoint at step 1 resumes there, its wall time counted to that checkpoint
+    shutil.rmtree(demos / "checkpoints/000002")
+    (demos / "wall_s.json").unlink()
+    (demos / "checkpoints/last").unlink()
+    (demos / "checkpoints/last").symlink_to("000001")
+    started = demos.parent / "demos_1_train_started.json"  # as if the first leg had stopped 10 minutes ago
+    started.write_text(json.dumps({"time": json.loads(started.read_text())["time"] - 600}))
+    saved = demos / "checkpoints/000001/training_state/training_step.json"
+    os.utime(saved, (saved.stat().st_mtime - 600,) * 2)
+    resumed = study_in_process(monkeypatch, capsys, *alone_args)
+    assert "--resume=true" in resumed and (demos.parent / "demos_1_train_resume_1.log").is_file()
+    assert (demos / "checkpoints/000002/pretrained_model/model.safetensors").is_file()
+    first_leg, second_leg = json.loads((demos / "wall_s.json").read_text())["legs"]
+    assert 0 < first_leg < point["train_wall_s"] and second_leg > 0
+    # more evaluation episodes extend the finished ones: only the new seed runs, and they join in seed order
+    longer = study_in_process(monkeypatch, capsys, *alone_args, "--scaling-eval-episodes=2")
+    assert "lerobot-train" not in longer and "--seed=10001" in longer and "--seed=10000" not in longer
+    extended = json.loads((tmp_path / "res/results.json").read_text())["scaling"]["runs"]["1"]
+    assert extended["episodes"] == 2 and extended["seeds"] == [10_000, 10_001]
+    assert extended["successes"][0] == point["successes"][0] and extended["wall_s"] > point["wall_s"]
+    assert (demos.parent / "eval_demos_1_from10001/eval_info.json").is_file()
+    assert (f"1 demos {extended['success']:.0%} ({sum(extended['successes'])}/2)"
+            in (tmp_path / "res/results.md").read_text())
+    # a point not (yet) evaluated on more seeds keeps its reported result instead of vanishing
+    kept = study_in_process(monkeypatch, capsys, *alone_args, "--scaling-eval-episodes=3", "--policies", "act")
+    assert "$ " not in kept
+    assert json.loads((tmp_path / "res/results.json").read_text())["scaling"]["runs"]["1"] == extended
+    # stopped again, after a checkpoint of the resumed leg: the pause before that leg is not training time
+    (demos / "wall_s.json").unlink()
+    longer_schedule = study_in_process(monkeypatch, capsys, *alone_args, "--scaling-steps=3")
+    until_second_stop = json.loads((demos / "wall_s.json").read_text())["legs"][0]
+    assert first_leg < until_second_stop < first_leg + second_leg + 1
+    # the step-2 evaluation is not reported as the step-3 model's: it runs again
+    assert "--seed=10000" in longer_schedule
+    assert json.loads((tmp_path / "res/results.json").read_text())["scaling"]["runs"]["1"]["train_step"] == 3
+
+
+def test_metaworld_loss_curve_over_resumed_legs(tmp_path):
+    # each leg counts from the checkpoint it resumed; what a stopped leg logged after that checkpoint is
+    # dropped (trained again); a first log holding appended legs (older runs) counts only its own lines
+    sys.path.insert(0, str(EXAMPLES))
+    from metaworld_multitask import training_losses
+
+    def log(*values):
+        return "".join(f"\rstep:1K smpl:2K ep:0 epch:0.01 loss:{v} grdn:1.0 lr:1e-4\n" for v in values)
+
+    (tmp_path / "act_train.log").write_text(log(1.0, 0.9, 0.8) + "INFO Resuming data order\n" + log(7.0, 7.0))
+    (tmp_path / "act_train_resume_50.log").write_text("INFO Resuming data order\n" + log(0.7, 0.6, 0.5))
+    (tmp_path / "act_train_resume_100.log").write_text(log(0.4, 0.3))
+    (tmp_path / "act_1_train_resume_25.log").write_text(log(9.0))  # another run's leg is not joined
+    assert training_losses(tmp_path / "act", 25) == [(25, 1.0), (50, 0.9), (75, 0.7), (100, 0.6), (125, 0.4),
+                                                     (150, 0.3)]
+
+
+def test_metaworld_results_pending_and_skipped(tmp_path, monkeypatch):
+    # a study stopped half-way (and without ACT / Diffusion): unfinished cells say so, no "nan", no empty legend
+    sys.path.insert(0, str(EXAMPLES))
+    from metaworld_multitask import write_results
+
+    results = {"tasks": ["reach-v3", "push-v3"], "instructions": {"reach-v3": "Reach a goal position",
+                                                                  "push-v3": "Push the puck to a goal"},
+               "steps": 2, "batch_size": 2, "seed": 1, "size": 64,
+               "eval": {"episodes": 2, "max_steps": 5, "first_seed": 10_000},
+               "recording": {"tasks": {"reach-v3": {"episodes": 20, "expert_failures_skipped": 1}}},
+               "policies": {"rt1": {"label": "RT-1", "train_wall_s": 60.0, "loss_curve": [(1, 5.0), (2, 4.0)],
+                                    "loss_name": "token cross-entropy",
+                                    "eval": {"default": {"reach-v3": {"success": 0.5, "episodes": 2, "wall_s": 30}}}}},
+               "wall_s": {"record": 120.0, "train": {"rt1": 60.0}, "eval": {"rt1/default": 30.0}}}
+    write_results(results, tmp_path / "res")
+    table = (tmp_path / "res/results.md").read_text()
+    assert "| task | instruction | demonstrations | RT-1 |\n" in table and "ACT" not in table and "nan" not in table
+    assert "| reach-v3 | Reach a goal position | 20 (1 skipped) | 1/2 |" in table
+    assert "| push-v3 | Push the puck to a goal | - | not run yet |" in table
+    assert "| **mean** | | | - |" in table and "RT-1 evaluation 0.5 min (1 of 2 tasks so far)" in table
+    written = json.loads((tmp_path / "res/results.json").read_text())
+    assert written["policies"]["rt1"]["mean_success"] == {"default": None}
+    results["policies"]["rt1"]["eval"]["default"]["push-v3"] = {"success": 1.0, "episodes": 2, "wall_s": 30}
+    write_results(results, tmp_path / "res")
+    assert "| **mean** | | | **75%** |" in (tmp_path / "res/results.md").read_text()
+    assert "RT-1 evaluation 0.5 min." in (tmp_path / "res/results.md").read_text()  # both tasks: no "so far"
+    assert (tmp_path / "res/results.png").stat().st_size > 1000
+    # ACT trained, not evaluated: its cells say so, and the success plot has no bars or legend entry for it
+    from matplotlib.figure import Figure
+
+    legends, save = [], Figure.savefig
+
+    def save_and_record_legend(fig, *args, **kwargs):
+        legend = fig.axes[0].get_legend()
+        legends.append([text.get_text() for text in legend.get_texts()] if legend else None)
+        return save(fig, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", save_and_record_legend)
+    act = {"label": "ACT", "train_wall_s": 60.0, "loss_curve": [(1, 3.0)], "loss_name": "L1 + KL", "eval": {}}
+    write_results({**results, "policies": {**results["policies"], "act": act}}, tmp_path / "act")
+    assert legends[-1] == ["RT-1"]
+    assert "| reach-v3 | Reach a goal position | 20 (1 skipped) | 1/2 | not run yet | not run yet |" in (
+        tmp_path / "act/results.md").read_text()
+    # only the recording has run: the table has no policy column, and its rows no stray cell
+    write_results({**results, "policies": {}, "wall_s": {"record": 120.0, "train": {}, "eval": {}}}, tmp_path / "bare")
+    rows = [line for line in (tmp_path / "bare/results.md").read_text().splitlines() if line.startswith("|")]
+    assert rows[0] == "| task | instruction | demonstrations |" and rows[-1] == "| **mean** | | |"
+    assert {row.count("|") for row in rows} == {4}
+    assert legends == [["RT-1"], None]  # nothing evaluated: no legend at all
+
+
+def test_metaworld_goal_view(tmp_path, monkeypatch):
+    # the goal dot is found where the camera projects the goal, and goals along one camera ray land on
+    # the same pixel; reach's goal box leaves a single-view depth ambiguity, push's (on the table) none
+    sys.path.insert(0, str(EXAMPLES))
+    from metaworld_goal_view import main
+
+    out = tmp_path / "goal_view.json"
+    monkeypatch.setattr(sys, "argv", ["metaworld_goal_view.py", "--tasks", "reach-v3", "push-v3", "--seeds", "10000",
+                                      "--samples=500", f"--output={out}"])
+    main()
+    reach, push = json.loads(out.read_text())
+    for task in (reach, push):
+        [seed] = task["seeds"]
+        assert 3 <= seed["dot_pixels"] <= 40 and seed["ray_ends_shift_px"] < 1.5
+        assert 2 < seed["px_per_success_radius"] < 8
+    assert 0.05 < reach["seeds"][0]["ray_in_goal_box_m"] < 0.3 and push["seeds"][0]["ray_in_goal_box_m"] < 0.05
+    assert 0.5 < reach["single_view_ceiling"] < 0.95 and push["single_view_ceiling"] == 1.0
+
+
+def test_final_error_is_measured_before_metaworlds_reset():
+    # LeRobot's MetaworldEnv resets a solved episode inside step(): the end state must be read before that
+    from metaworld_multitask import step_measuring_end
+
+    class Env:  # steps a position; resets it to 0 inside step() when the step reaches the goal, as LeRobot does
+        position = 0
+
+        def step(self, action):
+            self.position += action
+            solved = self.position >= 3
+            if solved:
+                self.reset()
+            return self.position, 0.0, solved, False, {"is_success": solved}
+
+        def reset(self, *args, **kwargs):
+            self.position = 0
+
+    env = Env()
+    (_, _, terminated, _, _), ended = step_measuring_end(env, 2, lambda: env.position)
+    assert not terminated and ended is None
+    (_, _, terminated, _, _), ended = step_measuring_end(env, 2, lambda: env.position)
+    assert terminated and ended == 4 and env.position == 0  # measured at the end, then reset
+    assert "reset" not in vars(env)  # the env's own reset is back
