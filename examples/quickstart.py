@@ -1,9 +1,11 @@
-"""The main job, offline on a CPU in about ten minutes: RT-1 learns to press a button in MetaWorld.
+"""The main job, offline on a 2-core CPU in under 15 minutes: RT-1 learns to press a button in MetaWorld.
 
 1. Record scripted-expert demonstrations of `button-press-topdown-v3` in LeRobot's own `MetaworldEnv`
-   (`record_metaworld_demos.py`: same camera and resize as `lerobot-eval`, the env's instruction).
+   (`record_metaworld_demos.py`: its camera, the policy's resize, the env's instruction; rendered without
+   MuJoCo's shadows and reflections, ~4x cheaper a frame on a CPU).
 2. Train a CPU-sized RT-1 (`configs/quickstart.json`) on them with LeRobot's `lerobot-train`.
-3. Evaluate the checkpoint with `lerobot-eval` on episodes whose seeds no demonstration used.
+3. Evaluate the checkpoint with LeRobot's evaluation loop (`metaworld_eval.py`, rendered the same way) on
+   episodes whose seeds no demonstration used.
 4. Draw `quickstart.png`: the first and last frame of every evaluation episode, and the loss curve.
 
     MUJOCO_GL=egl python examples/quickstart.py --output-dir outputs/quickstart [--seed 1000]
