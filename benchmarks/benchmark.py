@@ -545,6 +545,12 @@ def _cuda_memory(peak: dict) -> str:
     return f", CUDA {peak['cuda_max_allocated_mb']} MB" if "cuda_max_allocated_mb" in peak else ""
 
 
+def _pair_row(label: str, rows: dict, before: str, after: str) -> tuple[str, str]:
+    """A table row comparing two interleaved fp32 variants of the CPU-sized step."""
+    return (f"  fp32 step, {label}",
+            f"{rows[before]['step_ms']} / {rows[after]['step_ms']} ms ({rows[after]['speedup']}x)")
+
+
 def _train_rows(label: str, rows: dict) -> list[tuple[str, str]]:
     variants = [k for k, v in rows.items() if isinstance(v, dict) and "step_ms" in v]
     out = []
@@ -605,9 +611,8 @@ def markdown_table(result: dict) -> str:
                          f"{alloc['keep_freed_memory']['page_faults_per_step']:,}; peak RSS "
                          f"{alloc['glibc_default']['peak_rss_mb']} / {alloc['keep_freed_memory']['peak_rss_mb']} MB"))
         if "depthwise_tap_grad" in mw:
-            taps = mw["depthwise_tap_grad"]
-            rows.append(("  fp32 step, oneDNN's / tap-by-tap depthwise weight gradient ",
-                         f"{taps['onednn']['step_ms']} / {taps['taps']['step_ms']} ms ({taps['taps']['speedup']}x)"))
+            rows.append(_pair_row("oneDNN's / tap-by-tap depthwise weight gradient", mw["depthwise_tap_grad"],
+                                  "onednn", "taps"))
         if "all_speedups" in mw:
             both = mw["all_speedups"]
             rows.append(("  fp32 step, the speed-ups off / on (allocator, fused Adam, tap grad; separate processes)",
@@ -620,9 +625,7 @@ def markdown_table(result: dict) -> str:
                          f"(then {cc['empty_cache']['step_ms']} / {cc['warm_cache']['step_ms']} ms a step; "
                          f"cache {cc['cache_mb']} MB)"))
         if "optimizer" in mw:
-            opt = mw["optimizer"]
-            rows.append(("  fp32 step, torch's default Adam / fused Adam ",
-                         f"{opt['default']['step_ms']} / {opt['fused']['step_ms']} ms ({opt['fused']['speedup']}x)"))
+            rows.append(_pair_row("torch's default Adam / fused Adam", mw["optimizer"], "default", "fused"))
         rows += [
             ("  bf16 vs fp32 loss, 20 steps from the same weights: max relative gap",
              f"{mw['loss_curve']['max_relative_gap']:.2%}"),

@@ -18,6 +18,8 @@ def cli(name: str, *args: str, log: Path, echo: bool = False) -> float:
     """Run a LeRobot command line (``lerobot_command``), its output going to ``log`` (and to this terminal
     with ``echo``); returns its wall time. A failure ends the script with the end of the log."""
     start = time.time()
+    if not echo:  # (with echo, lerobot_command prints it)
+        print("$ " + " ".join([name, *args]), flush=True)
     try:
         lerobot_command(name, *args, log=log, echo=echo)
     except subprocess.CalledProcessError as e:

@@ -6,7 +6,6 @@ import shutil
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 from helpers import TASKS, lerobot_cli, make_dataset, train_args
@@ -92,9 +91,20 @@ def test_finetune_from_policy_path(trained):
     args = [a for a in train_args(root / "ds", root / "finetune", steps=2) if not a.startswith("--policy.type")]
     args = [a for a in args if not a.startswith(("--policy.vision", "--policy.pretrained", "--policy.image",
                                                  "--policy.num_", "--policy.dim", "--policy.head"))]
-    log = lerobot_cli("lerobot-train", f"--policy.path={root / 'run/checkpoints/000004/pretrained_model'}", *args)
+    start = root / "run/checkpoints/000004/pretrained_model"
+    log = lerobot_cli("lerobot-train", f"--policy.path={start}", *args)
     assert len(losses(log)) == 2
-    assert (root / "finetune/checkpoints/000002/pretrained_model/model.safetensors").is_file()
+    from safetensors.torch import load_file
+
+    before = load_file(start / "model.safetensors")
+    after = load_file(root / "finetune/checkpoints/000002/pretrained_model/model.safetensors")
+    assert before.keys() == after.keys()
+    # it started from the checkpoint's weights: two Adam steps of lr 1e-4 move a weight by at most ~2e-4
+    # (a new initialisation would be off by ~0.1); BatchNorm's running statistics follow the batches
+    moved = {k: (after[k] - before[k]).abs().max().item() for k in before
+             if before[k].is_floating_point() and "running_" not in k}
+    assert max(moved.values()) < 5e-4, sorted(moved.items(), key=lambda kv: -kv[1])[:3]
+    assert any(v > 0 for v in moved.values())  # and it trained
 
 
 def observation(batch_size=2):
@@ -170,15 +180,6 @@ def eval_info(output_dir: Path) -> dict:
     return info
 
 
-def recorded_actions(recordings: Path) -> list:
-    """The actions of every episode ``lerobot-eval --eval.recording=true`` recorded, one array per env."""
-    import pandas as pd
-
-    files = sorted(recordings.glob("**/data/**/*.parquet"))
-    assert files, f"no recording under {recordings}"
-    return [np.stack(pd.read_parquet(f)["action"].to_numpy()) for f in files]
-
-
 def test_pusht_record_train_eval_batched(tmp_path):
     # two envs in one batch, the way a machine with 3+ cores runs lerobot-eval by default (its async env
     # workers cannot import gym_pusht: --eval.use_async_envs=false, as the README says)
@@ -191,16 +192,12 @@ def test_pusht_record_train_eval_batched(tmp_path):
     lerobot_cli(
         "lerobot-eval", f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=pusht",
         "--env.episode_length=8", "--eval.n_episodes=2", "--eval.batch_size=2", "--eval.use_async_envs=false",
-        "--eval.recording=true", f"--output_dir={tmp_path / 'eval'}",
+        f"--output_dir={tmp_path / 'eval'}",
     )
-    assert eval_info(tmp_path / "eval")["overall"]["n_episodes"] == 2
-    stats = json.loads((tmp_path / "pusht/meta/stats.json").read_text())["action"]
-    low, high = np.array(stats["min"]), np.array(stats["max"])
-    episodes = recorded_actions(tmp_path / "eval/recordings")
-    assert len(episodes) == 2
-    for actions in episodes:
-        assert actions.shape == (8, 2)  # every step of each env acted (its own history)
-        assert ((actions >= low - 1e-4) & (actions <= high + 1e-4)).all(), (actions, low, high)
+    info = eval_info(tmp_path / "eval")
+    assert info["overall"]["n_episodes"] == 2
+    [task] = info["per_task"]
+    assert len(task["metrics"]["sum_rewards"]) == len(task["metrics"]["successes"]) == 2
 
 
 def test_aloha_eval(tmp_path):

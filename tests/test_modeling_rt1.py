@@ -145,6 +145,14 @@ def test_two_cameras_each_tokenized_separately():
     assert policy.config.tokens_per_frame == 2 * 4
     batch = window_batch(cams=cams)
     assert logits(policy, batch).shape == (2, 6, 3, 256)
+    instruction = batch[OBS_INSTRUCTION]
+    with torch.no_grad():
+        tokens = policy.model.encode_frames([batch[CAM], batch[cams[1]]], instruction)
+        other_wrist = policy.model.encode_frames([batch[CAM], torch.rand_like(batch[cams[1]])], instruction)
+    # each camera has its own 4 tokens a frame: a new wrist frame changes the wrist's tokens only
+    assert tokens.shape == (2, 6, 8, policy.config.dim_model)
+    torch.testing.assert_close(other_wrist[:, :, :4], tokens[:, :, :4], rtol=0, atol=0)
+    assert (other_wrist[:, :, 4:] - tokens[:, :, 4:]).abs().amax(dim=-1).min() > 0
 
 
 def test_last_frame_readout_equals_full_pass():

@@ -153,7 +153,7 @@ def test_memory_stays_flat_over_a_long_rollout():
         shape = policy.history.tokens.shape
         for _ in range(1000):
             policy.select_action(frame)
-        assert live_tensors() == tensors
+        assert live_tensors() <= tensors  # (one kept a step would be 1,000 more; gc may free older ones)
         assert current_rss_bytes() - rss < 8 * 2**20
     assert policy.history.tokens.shape == shape == (1, 6, 4, 32)
 
