@@ -46,11 +46,16 @@ class _Finder(importlib.abc.MetaPathFinder):
 class _OneLineTorchcodecWarning(logging.Filter):
     """LeRobot warns, once per process, that torchcodec cannot be loaded (no FFmpeg libraries) and that it
     decodes with PyAV instead, quoting every library it tried: ~60 lines before a command's first output.
-    The warning keeps its first and last line."""
+    The warning keeps its first and last line, once per process."""
+
+    said = False
 
     def filter(self, record: logging.LogRecord) -> bool:
         message = record.getMessage()
         if "torchcodec" in message and message.count("\n") > 2:
+            if self.said:  # LeRobot repeats it for every dataset it opens
+                return False
+            self.said = True
             lines = message.strip().splitlines()
             record.msg, record.args = f"{lines[0]} [...] {lines[-1].replace(' (see the error above)', '')}", None
         return True

@@ -21,6 +21,7 @@ import json
 import os
 import shutil
 import time
+import warnings
 from pathlib import Path
 
 # No progress bar from the datasets library after every saved episode (LeRobot turns its bars back on
@@ -36,6 +37,10 @@ from lerobot.envs.metaworld import TASK_DESCRIPTIONS, MetaworldEnv
 from tqdm import tqdm
 
 from lerobot_rt1.scheduling import preserve_scheduling
+
+warnings.filterwarnings("ignore", message="Cannot enable progress bars")  # (that variable outranking LeRobot)
+# MetaWorld's scripted experts warn that their gains exceed [-1, 1]; the env clips them, and so does the recorder.
+warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high")
 
 FPS = 80  # LeRobot's MetaworldEnv config
 
