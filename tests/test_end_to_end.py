@@ -200,16 +200,16 @@ def test_pusht_record_train_eval_batched(tmp_path):
     assert len(task["metrics"]["sum_rewards"]) == len(task["metrics"]["successes"]) == 2
 
 
-def test_aloha_eval(tmp_path):
+def test_aloha_eval_batched(tmp_path):
     make_dataset(tmp_path / "aloha", cameras=("observation.images.top",), image_hw=(480, 640), action_dim=14,
                  state_dim=14, n_episodes=2, episode_length=6)
     lerobot_cli("lerobot-train", *train_args(tmp_path / "aloha", tmp_path / "run", steps=1, batch_size=2))
     lerobot_cli(
         "lerobot-eval", f"--policy.path={tmp_path / 'run/checkpoints/000001/pretrained_model'}",
-        "--policy.device=cpu", "--env.type=aloha", "--env.episode_length=3", "--eval.n_episodes=1",
-        "--eval.batch_size=1", f"--output_dir={tmp_path / 'eval'}",
-    )
-    assert eval_info(tmp_path / "eval")["overall"]["n_episodes"] == 1
+        "--policy.device=cpu", "--env.type=aloha", "--env.episode_length=3", "--eval.n_episodes=2",
+        "--eval.batch_size=2", "--eval.use_async_envs=false", f"--output_dir={tmp_path / 'eval'}",
+    )  # batched as on a multi-core machine, in-process (LeRobot's async workers cannot import gym_aloha)
+    assert eval_info(tmp_path / "eval")["overall"]["n_episodes"] == 2
 
 
 # MetaWorld (language tasks): record, train, lerobot-eval in tests/test_examples.py::test_metaworld_multitask_smoke.
