@@ -104,23 +104,28 @@ def test_step_logits_argmax_is_select_action(checkpoint_and_dataset):
         assert lg.shape == (2, 3, 256) and torch.equal(lg.argmax(-1), t)
 
 
-def test_command_lines_meet_bad_arguments_with_one_line(checkpoint_and_dataset, tmp_path):
-    import subprocess
+def test_command_lines_meet_bad_arguments_with_one_line(checkpoint_and_dataset, tmp_path, monkeypatch, capsys):
     import sys
+
+    from lerobot_rt1 import model_card
+    from lerobot_rt1 import visualize as visualize_module
 
     checkpoint, dataset = checkpoint_and_dataset
     cases = [
-        (["lerobot_rt1.visualize", "--checkpoint", "/nonexistent", "--dataset-root", str(dataset), "--out", "o"],
+        (visualize_module, ["--checkpoint", "/nonexistent", "--dataset-root", str(dataset), "--out", "o"],
          "--checkpoint /nonexistent: no such folder"),
-        (["lerobot_rt1.visualize", "--checkpoint", str(checkpoint), "--dataset-root", str(tmp_path), "--out", "o"],
+        (visualize_module, ["--checkpoint", str(checkpoint), "--dataset-root", str(tmp_path), "--out", "o"],
          "is not a LeRobotDataset folder"),
-        (["lerobot_rt1.visualize", "--checkpoint", str(checkpoint), "--dataset-root", str(dataset), "--out",
-          str(tmp_path / "o"), "--episode", "9"], "--episode 9 is out of range"),
-        (["lerobot_rt1.model_card", "--checkpoint", "/nonexistent"], "No config.json in /nonexistent"),
-        (["lerobot_rt1.model_card", "--checkpoint", str(checkpoint), "--eval-info", str(tmp_path / "none.json")],
-         "no such file"),
+        (visualize_module, ["--checkpoint", str(checkpoint), "--dataset-root", str(dataset), "--out",
+                            str(tmp_path / "o"), "--episode", "9"], "--episode 9 is out of range"),
+        (model_card, ["--checkpoint", "/nonexistent"], "No config.json in /nonexistent"),
+        (model_card, ["--checkpoint", str(checkpoint), "--eval-info", str(tmp_path / "none.json")], "no such file"),
     ]
-    for args, message in cases:
-        proc = subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True)
-        last = proc.stderr.strip().splitlines()[-1]
-        assert proc.returncode == 2 and message in last and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    for module, args, message in cases:
+        monkeypatch.setattr(sys, "argv", [module.__name__, *args])
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as exit_:
+            module.main()
+        err = capsys.readouterr().err
+        last = err.strip().splitlines()[-1]
+        assert exit_.value.code == 2 and "error: " in last and message in last and "Traceback" not in err, err

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 from helpers import TINY, tiny_config
 
 from lerobot_rt1 import RT1Policy
@@ -50,15 +51,17 @@ def test_markdown_table_of_one_section():
     assert full.startswith("Full-size RT-1") and "`select_action` p50" in full and "full size, batch 2" in full
 
 
-def test_command_line_errors_are_one_line(tmp_path):
-    import subprocess
-
+def test_command_line_errors_are_one_line(tmp_path, monkeypatch, capsys):
     for args, message in ((["--device", "cuda:7"], "CUDA is not available"),
                           (["--output", str(tmp_path / "no/such/dir/x.json")], "its folder does not exist"),
                           (["--repeats", "0"], "--repeats must be >= 1")):
-        proc = subprocess.run([sys.executable, str(BENCHMARKS / "benchmark.py"), *args], capture_output=True,
-                              text=True)
-        assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+        if args[0] == "--device" and torch.cuda.is_available():
+            continue
+        monkeypatch.setattr(sys, "argv", ["benchmark.py", *args])
+        with pytest.raises(SystemExit) as exit_:
+            bench.main()
+        err = capsys.readouterr().err
+        assert exit_.value.code == 2 and message in err and "Traceback" not in err, err
 
 
 def test_bf16_loss_curve_tracks_fp32():
