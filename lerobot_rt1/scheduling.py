@@ -27,7 +27,7 @@ import contextlib
 import os
 import subprocess
 import sys
-import time
+import threading
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -104,7 +104,9 @@ def lerobot_command(name: str, *args: str, log: Path | None = None, echo: bool =
         print("$ " + " ".join(cmd), flush=True)
     output = bytearray()
     proc = popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=child_env)
-    deadline = None if timeout is None else time.monotonic() + timeout
+    killer = threading.Timer(timeout, proc.kill) if timeout is not None else None  # fires even if it is silent
+    if killer is not None:
+        killer.start()
     with open(log, "wb") if log is not None else contextlib.nullcontext() as f:
         # raw chunks, not lines: progress bars redraw in place with "\r"
         for chunk in iter(lambda: proc.stdout.read1(65536), b""):
@@ -114,10 +116,9 @@ def lerobot_command(name: str, *args: str, log: Path | None = None, echo: bool =
             if echo:
                 sys.stdout.buffer.write(chunk)
                 sys.stdout.flush()
-            if deadline is not None and time.monotonic() > deadline:
-                proc.kill()
-                break
         proc.wait()
+    if killer is not None:
+        killer.cancel()
     text = output.decode(errors="replace")
     if proc.returncode != 0:
         raise subprocess.CalledProcessError(proc.returncode, cmd, output=text)

@@ -212,7 +212,8 @@ def test_aloha_eval_batched(tmp_path):
     assert eval_info(tmp_path / "eval")["overall"]["n_episodes"] == 2
 
 
-# MetaWorld (language tasks): record, train, lerobot-eval in tests/studies/test_metaworld_studies.py::test_metaworld_multitask_smoke.
+# MetaWorld (language tasks): record, train, lerobot-eval in
+# tests/studies/test_metaworld_studies.py::test_metaworld_multitask_smoke.
 
 
 @pytest.mark.serial  # two ranks plus another test's load on two cores have stalled a step for minutes

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -127,3 +128,11 @@ def test_two_trainings_share_the_machine(tmp_path):
     print(f"one alone {alone:.1f} s, two at once {together:.1f} s ({together / alone:.2f}x)")
     assert together <= 2.5 * alone, f"two at once took {together:.1f} s, one alone {alone:.1f} s"
 
+
+
+def test_lerobot_command_timeout_ends_a_silent_command():
+    start = time.time()
+    with pytest.raises(subprocess.CalledProcessError) as error:
+        scheduling.lerobot_command("python", "-c", "import time; time.sleep(60)", timeout=2)
+    assert error.value.returncode == -9 and time.time() - start < 30
+    assert scheduling.lerobot_command("python", "-c", "print(42)", timeout=60).strip() == "42"
