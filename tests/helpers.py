@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 from pathlib import Path
 
@@ -97,10 +98,11 @@ def make_dataset(
     return dataset
 
 
-def lerobot_cli(name: str, *args: str, timeout: int = 600) -> str:
-    """Run a LeRobot console script (``lerobot-train``, ``lerobot-eval``) in a subprocess, offline; its output."""
+def lerobot_cli(name: str, *args: str, timeout: int = 600, env: dict | None = None) -> str:
+    """Run a LeRobot console script (``lerobot-train``, ``lerobot-eval``) or ``python`` in a subprocess,
+    offline; its output. ``env``: variables added to this process's environment."""
     try:
-        return lerobot_command(name, *args, timeout=timeout)
+        return lerobot_command(name, *args, timeout=timeout, env=None if env is None else {**os.environ, **env})
     except subprocess.CalledProcessError as e:
         raise AssertionError(f"{name} {' '.join(args)} failed ({e.returncode}):\n{e.output[-6000:]}") from None
 

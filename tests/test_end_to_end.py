@@ -166,11 +166,31 @@ def test_video_two_cameras_no_state_other_action_dim(tmp_path):
     assert sorted(config["input_features"]) == sorted(cams) and config["output_features"]["action"]["shape"] == [5]
 
 
-def test_with_state_token(tmp_path):
-    make_dataset(tmp_path / "st", n_episodes=2)
-    args = train_args(tmp_path / "st", tmp_path / "run", steps=2)
-    log = lerobot_cli("lerobot-train", *args, "--policy.use_state=true")
+def state_logits(model_dir: Path) -> list[torch.Tensor]:
+    """A checkpoint's first-step logits for one frame and instruction with two different states."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    policy = RT1Policy.from_pretrained(model_dir)
+    pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(model_dir))
+    frame = observation(batch_size=1)
+    logits = []
+    for state in (torch.zeros(1, 2), torch.full((1, 2), 3.0)):
+        policy.reset()
+        logits.append(policy.step_logits(pre({**frame, "observation.state": state})))
+    return logits
+
+
+def test_with_state_token(trained, tmp_path):
+    root, _ = trained
+    log = lerobot_cli("lerobot-train", *train_args(root / "ds", tmp_path / "run", steps=2), "--policy.use_state=true")
     assert len(losses(log)) == 2
+    config = json.loads((tmp_path / "run/checkpoints/000002/pretrained_model/config.json").read_text())
+    assert config["use_state"] is True
+    # the state is a token the actions attend to: another state, other logits; without it, the same
+    first, second = state_logits(tmp_path / "run/checkpoints/000002/pretrained_model")
+    assert (first - second).abs().max() > 1e-4
+    first, second = state_logits(root / "run/checkpoints/000004/pretrained_model")
+    assert torch.equal(first, second)
 
 
 def eval_info(output_dir: Path) -> dict:
@@ -180,24 +200,53 @@ def eval_info(output_dir: Path) -> dict:
     return info
 
 
+TOOLS = Path(__file__).parent / "tools"
+
+
 def test_pusht_record_train_eval_batched(tmp_path):
-    # two envs in one batch, the way a machine with 3+ cores runs lerobot-eval by default (its async env
-    # workers cannot import gym_pusht: --eval.use_async_envs=false, as the README says)
+    """Record PushT, train with LeRobot's periodic evaluation, share through a Hub cache, and evaluate the
+    shared repo id with two envs in one batch (the way a machine with 3+ cores runs lerobot-eval by
+    default; its async env workers cannot import gym_pusht: --eval.use_async_envs=false, as the README
+    says), checking the actions the envs were sent."""
+    import numpy as np
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
     sys.path.insert(0, str(EXAMPLES))
     from record_pusht_demos import record
 
     record(tmp_path / "pusht", episodes=3, max_steps=15, seed=0)
-    lerobot_cli("lerobot-train", *train_args(tmp_path / "pusht", tmp_path / "run", steps=2))
-    checkpoint = tmp_path / "run/checkpoints/000002/pretrained_model"
+    periodic_eval = ["--env.type=pusht", "--env_eval_freq=4", "--eval.n_episodes=1", "--eval.batch_size=1",
+                     "--env.episode_length=4"]
+    # with the agent's position as a state token: 8 steps at lr 1e-3 make the policy answer its state
+    # (its image tokens are still nearly constant: a randomly initialised EfficientNet in eval mode)
+    log = lerobot_cli("lerobot-train", *train_args(tmp_path / "pusht", tmp_path / "run", steps=8), *periodic_eval,
+                      "--policy.use_state=true", "--policy.optimizer_lr=1e-3")
+    assert "Eval policy at step 4" in log and re.search(r"Suite overall aggregated: .*'pc_success': [0-9.]+, 'n_episodes': 1,", log), log[-3000:]
+    assert list((tmp_path / "run/eval/videos_step_000004").glob("**/*.mp4")), "periodic evaluation wrote no video"
+
+    cache = tmp_path / "hub"
+    hub_cache_layout(tmp_path / "run/checkpoints/000008/pretrained_model", cache, "someone/rt1-pusht")
+    (tmp_path / "eval").mkdir()
     lerobot_cli(
-        "lerobot-eval", f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=pusht",
-        "--env.episode_length=8", "--eval.n_episodes=2", "--eval.batch_size=2", "--eval.use_async_envs=false",
-        f"--output_dir={tmp_path / 'eval'}",
+        "python", str(TOOLS / "eval_actions.py"), "--policy.path=someone/rt1-pusht", "--policy.device=cpu",
+        "--env.type=pusht", "--env.episode_length=8", "--eval.n_episodes=2", "--eval.batch_size=2",
+        "--eval.use_async_envs=false", f"--output_dir={tmp_path / 'eval'}",
+        env={"HF_HUB_CACHE": str(cache), "HF_HUB_OFFLINE": "1", "RT1_EVAL_LOG": str(tmp_path / "eval")},
     )
     info = eval_info(tmp_path / "eval")
     assert info["overall"]["n_episodes"] == 2
     [task] = info["per_task"]
     assert len(task["metrics"]["sum_rewards"]) == len(task["metrics"]["successes"]) == 2
+    actions, states = np.load(tmp_path / "eval/actions.npy"), np.load(tmp_path / "eval/states.npy")
+    assert actions.shape == (8, 2, 2) and states.shape == (8, 2, 2)
+    # un-binned within the demonstrations' range (MIN_MAX bounds), and answering the observation: the
+    # two envs start from other states and are sent other actions, and each env's actions change as it moves
+    stats = LeRobotDataset("local/pusht", root=tmp_path / "pusht").meta.stats["action"]
+    low, high = np.asarray(stats["min"]), np.asarray(stats["max"])
+    assert ((actions >= low - 1e-3) & (actions <= high + 1e-3)).all(), (actions.min((0, 1)), actions.max((0, 1)), low, high)
+    assert not np.allclose(states[0, 0], states[0, 1])
+    assert not np.allclose(actions[0, 0], actions[0, 1])
+    assert (actions[1:] != actions[:-1]).any(), "no env's action changed while it moved"
 
 
 def test_aloha_eval_batched(tmp_path):
@@ -234,9 +283,11 @@ def test_ddp_two_processes(tmp_path):
     make_dataset(tmp_path / "ds", n_episodes=3, episode_length=8)
     torchrun = Path(sys.executable).parent / "torchrun"
     args = train_args(tmp_path / "ds", tmp_path / "ddp", steps=2, batch_size=2)
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
-    proc = scheduling.popen([str(torchrun), "--standalone", "--nproc_per_node=2", "-m", "lerobot.scripts.lerobot_train",
-                             *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    # lerobot-train itself, each rank also saving its weights and batch after every update
+    wrapper = Path(__file__).parent / "tools/ddp_rank_weights.py"
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "RT1_RANK_DIR": str(tmp_path)}
+    proc = scheduling.popen([str(torchrun), "--standalone", "--nproc_per_node=2", str(wrapper), *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     try:
         out, _ = proc.communicate(timeout=600)
     except subprocess.TimeoutExpired:
@@ -251,4 +302,20 @@ def test_ddp_two_processes(tmp_path):
     assert proc.returncode == 0, out[-5000:]
     assert "Effective batch size: 2 x 2 = 4" in out
     assert len(losses(out)) == 2
-    assert (tmp_path / "ddp/checkpoints/000002/pretrained_model/model.safetensors").is_file()
+    from safetensors.torch import load_file
+
+    ranks = [torch.load(tmp_path / f"rank{r}.pt") for r in (0, 1)]
+    assert [len(steps) for steps in ranks] == [2, 2]
+    # DDP broadcasts rank 0's buffers at each forward, so BatchNorm's running statistics on rank 1 hold
+    # its own last batch; every learned weight must be identical on both ranks after every step.
+    learned = [k for k in ranks[0][0]["weights"] if "running_" not in k]
+    for step in (0, 1):
+        first, second = ranks[0][step], ranks[1][step]
+        assert not torch.equal(first["actions"], second["actions"]), "both ranks were given the same samples"
+        unequal = [k for k in learned if not torch.equal(first["weights"][k], second["weights"][k])]
+        assert not unequal, f"step {step + 1}: ranks differ in {unequal[:3]}"
+    moved = [k for k in learned if not torch.equal(ranks[0][0]["weights"][k], ranks[0][1]["weights"][k])]
+    assert len(moved) > len(learned) // 2  # the second update changed the weights on both ranks alike
+    saved = load_file(tmp_path / "ddp/checkpoints/000002/pretrained_model/model.safetensors")
+    final = ranks[0][1]["weights"]
+    assert saved.keys() == final.keys() and all(torch.equal(saved[k], final[k]) for k in saved)

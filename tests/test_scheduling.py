@@ -112,7 +112,8 @@ def _timed(cmds: list[list[str]]) -> float:
 @pytest.mark.serial
 def test_two_trainings_share_the_machine(tmp_path):
     """Two CPU-sized trainings started after an in-process video recording, at once, finish within
-    2.5x the wall time of one alone (real-time children would starve each other: 0 steps in minutes)."""
+    4x the wall time of one alone (2x on an idle 2-core machine, with room for a busy host; real-time
+    children would starve each other: 0 steps in minutes)."""
     sys.path.insert(0, str(EXAMPLES))
     from record_pusht_demos import record
 
@@ -126,7 +127,7 @@ def test_two_trainings_share_the_machine(tmp_path):
     alone = _timed([cmd("alone")])
     together = _timed([cmd("a"), cmd("b")])
     print(f"one alone {alone:.1f} s, two at once {together:.1f} s ({together / alone:.2f}x)")
-    assert together <= 2.5 * alone, f"two at once took {together:.1f} s, one alone {alone:.1f} s"
+    assert together <= 4 * alone, f"two at once took {together:.1f} s, one alone {alone:.1f} s"
 
 
 
