@@ -221,7 +221,8 @@ def test_pusht_record_train_eval_batched(tmp_path):
     # (its image tokens are still nearly constant: a randomly initialised EfficientNet in eval mode)
     log = lerobot_cli("lerobot-train", *train_args(tmp_path / "pusht", tmp_path / "run", steps=8), *periodic_eval,
                       "--policy.use_state=true", "--policy.optimizer_lr=1e-3")
-    assert "Eval policy at step 4" in log and re.search(r"Suite overall aggregated: .*'pc_success': [0-9.]+, 'n_episodes': 1,", log), log[-3000:]
+    overall = re.search(r"Suite overall aggregated: .*'pc_success': [0-9.]+, 'n_episodes': 1,", log)
+    assert "Eval policy at step 4" in log and overall, log[-3000:]
     assert list((tmp_path / "run/eval/videos_step_000004").glob("**/*.mp4")), "periodic evaluation wrote no video"
 
     cache = tmp_path / "hub"
@@ -243,7 +244,8 @@ def test_pusht_record_train_eval_batched(tmp_path):
     # two envs start from other states and are sent other actions, and each env's actions change as it moves
     stats = LeRobotDataset("local/pusht", root=tmp_path / "pusht").meta.stats["action"]
     low, high = np.asarray(stats["min"]), np.asarray(stats["max"])
-    assert ((actions >= low - 1e-3) & (actions <= high + 1e-3)).all(), (actions.min((0, 1)), actions.max((0, 1)), low, high)
+    inside = (actions >= low - 1e-3) & (actions <= high + 1e-3)
+    assert inside.all(), (actions.min((0, 1)), actions.max((0, 1)), low, high)
     assert not np.allclose(states[0, 0], states[0, 1])
     assert not np.allclose(actions[0, 0], actions[0, 1])
     assert (actions[1:] != actions[:-1]).any(), "no env's action changed while it moved"
