@@ -17,6 +17,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_rt1.action_tokenizer import BINNING_RULES
 from lerobot_rt1.film_efficientnet import PADDING_MODES, token_grid
+from lerobot_rt1.history import STRIDE_CONTROLS
 from lerobot_rt1.transformer import FEED_FORWARD_TYPES
 
 
@@ -68,11 +69,24 @@ class RT1Config(PreTrainedConfig):
 
     Inputs and outputs:
         n_obs_steps: frames of history (RT-1: 6): the training window and the closed-loop history.
+        history_stride: dataset frames from one history frame to the next, in training windows and in the
+            closed-loop history alike. 1 (default): consecutive frames, right for data recorded at RT-1's
+            3 Hz (the fractal data). On a 30 fps robot recording, 10 spaces the 6 frames 1/3 s apart (2 s
+            in all) as RT-1's 3 Hz control does.
+        history_stride_control: what ``select_action`` does at the control ticks between spaced frames
+            (one call per dataset frame, i.e. at the recording's fps). ``every_tick`` (default): encode each
+            tick's frame once and act at every tick from the spaced window ending at it, exactly the windows
+            training saw. ``hold``: run the model every ``history_stride``-th tick only and repeat its action
+            in between (RT-1's own 3 Hz, a tenth of the compute; the history then holds only the frames
+            it acted on).
         normalization_mapping: LeRobot normalization per feature type. Frames stay in [0, 1] (the encoder
             applies ImageNet statistics itself); actions go to [-1, 1] by MIN_MAX (or QUANTILES) before binning.
         instruction_key: a dataset feature holding a precomputed 512-d instruction embedding; None embeds
             the ``task`` string.
         use_state: add one ``observation.state`` token per frame (RT-1 uses images only).
+        dataset_fps / dataset_tasks: the training data's fps and task strings, written by ``lerobot-train``
+            (None / empty for a policy made without a dataset). The policy server checks a robot's fps against
+            ``dataset_fps``; a single-task policy given no instruction takes its one task (see the preprocessor).
 
     Image tokenizer:
         vision_backbone: torchvision EfficientNet, ``efficientnet_b3`` as in RT-1 (b0..b7).
@@ -120,6 +134,8 @@ class RT1Config(PreTrainedConfig):
 
     # Inputs and outputs.
     n_obs_steps: int = 6
+    history_stride: int = 1
+    history_stride_control: str = "every_tick"
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
             "VISUAL": NormalizationMode.IDENTITY,
@@ -129,6 +145,8 @@ class RT1Config(PreTrainedConfig):
     )
     instruction_key: str | None = None
     use_state: bool = False
+    dataset_fps: float | None = None
+    dataset_tasks: list[str] = field(default_factory=list)
 
     # Image tokenizer: FiLM-EfficientNet and TokenLearner.
     vision_backbone: str = "efficientnet_b3"
@@ -169,7 +187,14 @@ class RT1Config(PreTrainedConfig):
         super().__post_init__()
         if self.n_obs_steps < 1:
             raise ValueError(f"n_obs_steps must be >= 1, got {self.n_obs_steps}.")
+        if self.history_stride < 1:
+            raise ValueError(f"history_stride must be >= 1 (dataset frames between history frames), got "
+                             f"{self.history_stride}.")
+        if self.autoregressive and self.history_stride > 1 and self.history_stride_control == "every_tick":
+            raise ValueError("The autoregressive ablation with history_stride > 1 needs "
+                             "history_stride_control='hold' (its past actions are those of the spaced frames).")
         for name, value, allowed in (
+            ("history_stride_control", self.history_stride_control, STRIDE_CONTROLS),
             ("backbone_padding", self.backbone_padding, PADDING_MODES),
             ("feed_forward", self.feed_forward, FEED_FORWARD_TYPES),
             ("action_binning", self.action_binning, BINNING_RULES),
@@ -281,11 +306,13 @@ class RT1Config(PreTrainedConfig):
 
     @property
     def observation_delta_indices(self) -> list[int]:
-        return list(range(1 - self.n_obs_steps, 1))
+        """The window's frames relative to the current one: ``-(T-1)*stride, ..., -stride, 0``."""
+        return list(range((1 - self.n_obs_steps) * self.history_stride, 1, self.history_stride))
 
     @property
     def action_delta_indices(self) -> list[int]:
-        return list(range(1 - self.n_obs_steps, 1))
+        """The actions of the window's frames (RT-1 trains on every frame's action)."""
+        return self.observation_delta_indices
 
     @property
     def reward_delta_indices(self) -> None:

@@ -1,6 +1,7 @@
 """RT-1's history of frames: the closed-loop ring of per-frame tokens, and front-padding of short windows.
 
-Shapes: B environments, T = ``n_obs_steps`` frames, N tokens per frame, D token width, A action dims.
+Shapes: B environments, T = ``n_obs_steps`` frames, N tokens per frame, D token width, A action dims,
+S = ``history_stride`` (control ticks from one history frame to the next).
 """
 
 from __future__ import annotations
@@ -8,31 +9,41 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+STRIDE_CONTROLS = ("every_tick", "hold")
+
 
 class FrameHistory:
-    """The last T frames' tokens of each of B environments, so that each step encodes only its new frame.
+    """The tokens of each of B environments' recent frames, so that each step encodes only its new frame.
 
-    An episode's first frame fills the whole history, as LeRobot's dataset pads the start of an episode.
-    A batch of another size starts a new history. The autoregressive ablation also keeps its past action
-    tokens and which of them are padding.
+    With ``stride`` S it keeps the last (T - 1) * S + 1 frames and hands out every S-th, ending at the
+    newest: the window ``-(T-1)*S, ..., -S, 0`` that training samples (``observation_delta_indices``).
+    An episode's first frame fills the whole history, as LeRobot's dataset pads the start of an episode
+    (it clamps indices before the episode to its first frame). A batch of another size starts a new
+    history. The autoregressive ablation also keeps its past action tokens and which of them are padding.
     """
 
-    def __init__(self, length: int):
-        self.length = length
+    def __init__(self, length: int, stride: int = 1):
+        self.length, self.stride = length, stride
         self.clear()
 
     def clear(self) -> None:
-        self.tokens: Tensor | None = None  # (B, T, N, D)
+        self.frames: Tensor | None = None  # (B, (T-1)*S + 1, N, D), oldest first
         self.actions: Tensor | None = None  # (B, T, A), autoregressive ablation only
         self.actions_pad: Tensor | None = None  # (B, T)
 
+    @property
+    def tokens(self) -> Tensor | None:
+        """The window (B, T, N, D): every S-th kept frame, ending at the newest."""
+        return None if self.frames is None else self.frames[:, :: self.stride]
+
     def push(self, frame_tokens: Tensor) -> Tensor:
-        """Add each environment's new frame (B, 1, N, D); returns the history (B, T, N, D)."""
-        if self.tokens is None or self.tokens.shape[0] != frame_tokens.shape[0]:
-            self.tokens = frame_tokens.expand(-1, self.length, -1, -1).contiguous()
+        """Add each environment's new frame (B, 1, N, D); returns the window (B, T, N, D)."""
+        if self.frames is None or self.frames.shape[0] != frame_tokens.shape[0]:
+            kept = (self.length - 1) * self.stride + 1
+            self.frames = frame_tokens.expand(-1, kept, -1, -1).contiguous()
             self.actions = self.actions_pad = None
         else:
-            self.tokens = torch.cat([self.tokens[:, 1:], frame_tokens], dim=1)
+            self.frames = torch.cat([self.frames[:, 1:], frame_tokens], dim=1)
         return self.tokens
 
     def action_window(self, action_dim: int) -> tuple[Tensor, Tensor]:

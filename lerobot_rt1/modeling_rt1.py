@@ -201,12 +201,18 @@ class RT1Policy(PreTrainedPolicy):
         builds without ``pretrained_backbone_weights``, as ``from_pretrained`` does."""
         super().__init__(config)
         config.validate_features()
+        if dataset_meta is not None:  # saved with the checkpoint: the robot's fps and a default instruction
+            config.dataset_fps = float(dataset_meta.fps)
+            config.dataset_tasks = [str(task) for task in getattr(dataset_meta.tasks, "index", dataset_meta.tasks)]
         self.model = RT1(config, backbone_weights=backbone_weights)
         self.action_tokenizer = ActionTokenizer(
             config.action_dim, config.num_bins, config.discrete_actions, config.action_binning
         )
         self.register_buffer("valid_tokens", self.action_tokenizer.valid_logits_mask(), persistent=False)
-        self.history = FrameHistory(config.n_obs_steps)
+        self.hold = config.history_stride > 1 and config.history_stride_control == "hold"
+        self.history = FrameHistory(config.n_obs_steps, 1 if self.hold else config.history_stride)
+        self._held: Tensor | None = None  # with ``hold``: the action repeated until the next spaced frame
+        self._ticks = 0
         self.dataset = _model_card().dataset_summary(dataset_meta)
 
     def get_optim_params(self):
@@ -215,6 +221,7 @@ class RT1Policy(PreTrainedPolicy):
     def reset(self) -> None:
         """Clear every environment's history (LeRobot calls it when a rollout starts)."""
         self.history.clear()
+        self._held, self._ticks = None, 0
 
     def _inputs(self, batch: dict[str, Tensor], time_axis: bool) -> tuple[list[Tensor], Tensor, Tensor | None]:
         """Cameras K x (B, T, 3, H, W), the instruction (B, 512) and the state (B, T, S) or None, checked.
@@ -308,8 +315,10 @@ class RT1Policy(PreTrainedPolicy):
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """This step's action tokens (B, 1, A).
 
-        Single frames (cameras (B, 3, H, W)) use and update the history, as ``select_action``. A whole
-        window (cameras (B, T, 3, H, W)) is decoded on its own and leaves the history untouched.
+        Single frames (cameras (B, 3, H, W)) use and update the history, as ``select_action``: one call per
+        control tick. With ``history_stride_control="hold"`` only every ``history_stride``-th tick encodes its
+        frame and runs the model; the ticks between repeat that action. A whole window (cameras
+        (B, T, 3, H, W), already spaced) is decoded on its own and leaves the history untouched.
         """
         with self._precision():
             if batch[next(iter(self.config.image_features))].dim() == 5:
@@ -319,10 +328,20 @@ class RT1Policy(PreTrainedPolicy):
                     )
                 frames = self.model.encode_frames(*self._inputs(self._window(batch), time_axis=True))
                 return self._valid_only(self.model.decode(frames, last_frame_only=True)).argmax(-1)
-            frames = self._push_frame(batch)
-            if self.config.autoregressive:
-                return self._decode_autoregressive(frames).unsqueeze(1)
-            return self._valid_only(self.model.decode(frames, last_frame_only=True)).argmax(-1)
+            if not self.hold:
+                return self._act(batch)
+            batch_size = batch[next(iter(self.config.image_features))].shape[0]
+            if self._held is None or self._held.shape[0] != batch_size or self._ticks % self.config.history_stride == 0:
+                self._held, self._ticks = self._act(batch), 0
+            self._ticks += 1
+            return self._held
+
+    def _act(self, batch: dict[str, Tensor]) -> Tensor:
+        """Push this tick's frame and decode: tokens (B, 1, A)."""
+        frames = self._push_frame(batch)
+        if self.config.autoregressive:
+            return self._decode_autoregressive(frames).unsqueeze(1)
+        return self._valid_only(self.model.decode(frames, last_frame_only=True)).argmax(-1)
 
     @torch.no_grad()
     def step_logits(self, batch: dict[str, Tensor]) -> Tensor:

@@ -28,7 +28,7 @@ from lerobot.processor import (
 )
 from lerobot.processor.factory import make_policy_processor_pipelines
 from lerobot.processor.pipeline import EnvTransition, TransitionKey
-from lerobot.utils.constants import ACTION, ACTION_TOKENS
+from lerobot.utils.constants import ACTION, ACTION_TOKENS, OBS_STATE
 
 from lerobot_rt1.action_tokenizer import ActionTokenizer
 from lerobot_rt1.configuration_rt1 import RT1Config
@@ -61,15 +61,18 @@ def _device(observation: dict[str, Any]) -> torch.device:
 @dataclass
 class RT1InstructionEmbeddingStep(ProcessorStep):
     """Embeds the ``task`` strings with the Universal Sentence Encoder into ``observation.language.embedding``
-    (B, 512). A missing ``task`` embeds the empty string, as LeRobot envs without language (PushT) do."""
+    (B, 512).
+
+    A missing or empty ``task`` (an env without language, as PushT; ``lerobot-rollout`` without ``--task``)
+    takes the policy's one training task when it was trained on one (``trained_tasks``, from the dataset);
+    a policy trained on several tasks refuses it, naming them; a policy made without a dataset embeds the
+    empty string.
+    """
 
     task_key: str = "task"
+    trained_tasks: list[str] = field(default_factory=list)
 
-    def __call__(self, transition: EnvTransition) -> EnvTransition:
-        observation = dict(transition.get(TransitionKey.OBSERVATION) or {})
-        complementary = transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
-        batch_size = _batch_size(observation)
-        task = complementary.get(self.task_key)
+    def _texts(self, task: Any, batch_size: int | None) -> list[str]:
         if task is None:
             texts = [""] * (batch_size or 1)
         elif isinstance(task, str):
@@ -83,13 +86,29 @@ class RT1InstructionEmbeddingStep(ProcessorStep):
             )
         if batch_size is not None and len(texts) != batch_size:
             raise ValueError(f"`{self.task_key}` has {len(texts)} strings for a batch of {batch_size}.")
+        if any(not text for text in texts) and len(self.trained_tasks) == 1:
+            texts = [text or self.trained_tasks[0] for text in texts]
+        elif any(not text for text in texts) and self.trained_tasks:
+            shown = ", ".join(repr(t) for t in self.trained_tasks[:5])
+            more = f" and {len(self.trained_tasks) - 5} more" if len(self.trained_tasks) > 5 else ""
+            raise ValueError(
+                f"No instruction (`{self.task_key}` is empty): this RT-1 was trained on {len(self.trained_tasks)} "
+                f"tasks ({shown}{more}). Pass one: `--task=...` (lerobot-rollout, the robot client) or "
+                "`--dataset.single_task=...` (recording strategies)."
+            )
+        return texts
+
+    def __call__(self, transition: EnvTransition) -> EnvTransition:
+        observation = dict(transition.get(TransitionKey.OBSERVATION) or {})
+        complementary = transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
+        texts = self._texts(complementary.get(self.task_key), _batch_size(observation))
         observation[OBS_INSTRUCTION] = shared_embedder()(texts).to(_device(observation))
         new_transition = dict(transition)
         new_transition[TransitionKey.OBSERVATION] = observation
         return new_transition
 
     def get_config(self) -> dict[str, Any]:
-        return {"task_key": self.task_key}
+        return {"task_key": self.task_key, "trained_tasks": list(self.trained_tasks)}
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
@@ -97,6 +116,41 @@ class RT1InstructionEmbeddingStep(ProcessorStep):
         features[PipelineFeatureType.OBSERVATION][OBS_INSTRUCTION] = PolicyFeature(
             type=FeatureType.LANGUAGE, shape=(EMBEDDING_DIM,)
         )
+        return features
+
+
+@ProcessorStepRegistry.register(name="rt1_observation_check")
+@dataclass
+class RT1ObservationCheckStep(ProcessorStep):
+    """Before normalization: the observation has the checkpoint's cameras and state size, or an error names
+    what the policy was trained with and what it was given (a robot with other cameras or joints)."""
+
+    cameras: list[str] = field(default_factory=list)
+    state_dim: int | None = None
+
+    def __call__(self, transition: EnvTransition) -> EnvTransition:
+        observation = transition.get(TransitionKey.OBSERVATION) or {}
+        given = sorted(k for k in observation if k.startswith("observation.images"))
+        missing = [cam for cam in self.cameras if cam not in observation]
+        if missing:
+            raise KeyError(
+                f"The policy was trained with cameras {self.cameras}; the observation has {given} (missing "
+                f"{missing}). Name the robot's cameras as in training, or map them with --rename_map."
+            )
+        state = observation.get(OBS_STATE)
+        if self.state_dim is not None and isinstance(state, torch.Tensor) and state.shape[-1] != self.state_dim:
+            raise ValueError(
+                f"`{OBS_STATE}` has {state.shape[-1]} values; the policy was trained with {self.state_dim} "
+                "(a robot with other joints than the training data's)."
+            )
+        return transition
+
+    def get_config(self) -> dict[str, Any]:
+        return {"cameras": list(self.cameras), "state_dim": self.state_dim}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
         return features
 
 
@@ -255,8 +309,10 @@ def make_rt1_pre_post_processors(
         "discrete_action_classes": list(config.discrete_action_classes),
         "binning": config.action_binning,
     }
+    state = config.robot_state_feature
     input_steps: list[ProcessorStep] = [
         RenameObservationsProcessorStep(rename_map={}),
+        RT1ObservationCheckStep(cameras=list(config.image_features), state_dim=state.shape[0] if state else None),
         AddBatchDimensionProcessorStep(),
         DeviceProcessorStep(device=config.device),
         NormalizerProcessorStep(
@@ -267,7 +323,7 @@ def make_rt1_pre_post_processors(
         RT1ImageFormatStep(cameras=list(config.image_features)),
     ]
     if config.instruction_key is None:
-        input_steps.append(RT1InstructionEmbeddingStep())
+        input_steps.append(RT1InstructionEmbeddingStep(trained_tasks=list(config.dataset_tasks)))
     input_steps.append(RT1ActionTokenizerStep(**tokenizer_config))
     output_steps: list[ProcessorStep] = [
         RT1ActionDetokenizerStep(**tokenizer_config),
@@ -281,6 +337,7 @@ def make_rt1_pre_post_processors(
 
 __all__ = [
     "RT1ActionDetokenizerStep",
+    "RT1ObservationCheckStep",
     "RT1ActionTokenizerStep",
     "RT1ImageFormatStep",
     "RT1InstructionEmbeddingStep",
