@@ -209,11 +209,38 @@ class RT1Policy(PreTrainedPolicy):
             config.action_dim, config.num_bins, config.discrete_actions, config.action_binning
         )
         self.register_buffer("valid_tokens", self.action_tokenizer.valid_logits_mask(), persistent=False)
-        self.hold = config.history_stride > 1 and config.history_stride_control == "hold"
-        self.history = FrameHistory(config.n_obs_steps, 1 if self.hold else config.history_stride)
+        self._use_stride(config.history_stride)
+        self.dataset = _model_card().dataset_summary(dataset_meta)
+
+    def _use_stride(self, stride: int) -> None:
+        """Closed loop with ``stride`` control ticks from one history frame to the next."""
+        self.stride = stride
+        self.hold = stride > 1 and self.config.history_stride_control == "hold"
+        self.history = FrameHistory(self.config.n_obs_steps, 1 if self.hold else stride)
         self._held: Tensor | None = None  # with ``hold``: the action repeated until the next spaced frame
         self._ticks = 0
-        self.dataset = _model_card().dataset_summary(dataset_meta)
+
+    def set_control_rate(self, fps: float) -> int:
+        """Act at ``fps`` observations a second (one ``select_action`` per tick) with the history spaced in
+        seconds as in training (``history_stride`` frames of the ``dataset_fps`` data); returns the ticks
+        between history frames at that rate. E.g. fractal data (3 fps, stride 1) on a 30 Hz loop: 10; 30 fps
+        data with ``history_stride=10`` served at 3 Hz: 1. A rate that does not divide into the spacing is
+        an error naming both; without ``dataset_fps`` (a policy made without a dataset) nothing changes."""
+        if self.config.dataset_fps is None:
+            logging.warning("RT-1: this checkpoint does not say its training fps; its history is used as saved "
+                           "(history_stride=%d ticks).", self.config.history_stride)
+            return self.stride
+        spacing = self.config.history_stride / self.config.dataset_fps
+        ticks = spacing * fps
+        if ticks < 1 - 1e-6 or abs(ticks - round(ticks)) > 1e-6:
+            rates = ", ".join(f"{self.config.dataset_fps / self.config.history_stride * k:g}" for k in (1, 2, 5, 10))
+            raise ValueError(
+                f"RT-1 was trained with history frames {spacing:.3g} s apart ({self.config.dataset_fps:g} fps data, "
+                f"history_stride={self.config.history_stride}); at {fps:g} Hz that is {ticks:.3g} ticks. Run it at "
+                f"a rate whose ticks divide that spacing, e.g. {rates} Hz."
+            )
+        self._use_stride(round(ticks))
+        return self.stride
 
     def get_optim_params(self):
         return self.parameters()
@@ -331,7 +358,7 @@ class RT1Policy(PreTrainedPolicy):
             if not self.hold:
                 return self._act(batch)
             batch_size = batch[next(iter(self.config.image_features))].shape[0]
-            if self._held is None or self._held.shape[0] != batch_size or self._ticks % self.config.history_stride == 0:
+            if self._held is None or self._held.shape[0] != batch_size or self._ticks % self.stride == 0:
                 self._held, self._ticks = self._act(batch), 0
             self._ticks += 1
             return self._held

@@ -100,3 +100,18 @@ def test_hold_runs_the_model_every_stride_ticks_and_repeats_its_action():
     policy.select_action({CAM: frames[1], OBS_INSTRUCTION: instruction})
     acting = len(range(0, ticks, stride))
     assert calls[0] == acting + acting + 1 + 1  # streamed, reference windows, the last reference, the new episode
+
+
+def test_set_control_rate_keeps_the_trained_spacing_in_seconds(caplog):
+    policy = RT1Policy(tiny_config(history_stride=10, dataset_fps=30.0))
+    assert policy.set_control_rate(3) == 1 and policy.history.stride == 1  # RT-1's 3 Hz: each tick a frame
+    assert policy.set_control_rate(30) == 10 and policy.history.stride == 10
+    assert policy.set_control_rate(6) == 2
+    with pytest.raises(ValueError, match=r"history frames 0.333 s apart \(30 fps data, history_stride=10\); at 4 Hz"):
+        policy.set_control_rate(4)
+    fractal = RT1Policy(tiny_config(dataset_fps=3.0))  # consecutive frames of 3 fps data, on a 30 Hz loop
+    assert fractal.set_control_rate(30) == 10
+    with pytest.raises(ValueError, match="at 1 Hz that is 0.333 ticks"):
+        fractal.set_control_rate(1)
+    unknown = RT1Policy(tiny_config(history_stride=2))
+    assert unknown.set_control_rate(30) == 2 and "does not say its training fps" in caplog.text
