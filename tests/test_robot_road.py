@@ -207,7 +207,8 @@ def test_async_inference_serves_rt1_to_a_robot_client(robot_checkpoint, tmp_path
     try:
         assert _wait_for(server_log, "RT-1 policy server started", 120), server_log.read_text()[-3000:]
         client = _start(["-m", "lerobot.async_inference.robot_client", "--robot.type=rt1_sim_so100",
-                         f"--robot.action_log={actions}", "--policy_type=rt1", f"--pretrained_name_or_path={checkpoint}",
+                         f"--robot.action_log={actions}", "--policy_type=rt1",
+                         f"--pretrained_name_or_path={checkpoint}",
                          "--policy_device=cpu", "--client_device=cpu", "--actions_per_chunk=1", f"--task={TASKS[0]}",
                          "--fps=3", f"--server_address=127.0.0.1:{port}"], client_log)
         done = _wait_for(server_log, r"Observation (?:[5-9]|\d\d+) \| Total time", 180)
