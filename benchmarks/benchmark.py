@@ -38,7 +38,10 @@ CAM = "observation.images.cam"
 METAWORLD_CPU = dict(vision_backbone="efficientnet_b0", image_size=(96, 96), n_obs_steps=3, num_image_tokens=8,
                      dim_model=128, num_layers=4, num_heads=4, head_dim=32, dropout=0.1, optimizer_lr=3e-4)
 MW_HW = (96, 96)
-SECTIONS = ("inference", "train_full_size", "train_metaworld_cpu")
+SECTIONS = ("inference", "deploy", "train_full_size", "train_metaworld_cpu")
+# A robot as `lerobot-rollout` drives one: an SO-100's 6 joints and `front` / `wrist` 640x480 cameras at 30 fps.
+ROBOT_JOINTS = ["shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper"]
+ROBOT_CAMERAS = ("front", "wrist")
 
 
 def _config(device: str, action_dim: int, image_hw: tuple[int, int], **overrides) -> RT1Config:
@@ -119,6 +122,56 @@ def _episode_latency(
                 if floor is not None:
                     floor_times.append(floor_elapsed)
     return times, floor_times
+
+
+def _robot_policy(device: str, **overrides) -> tuple[RT1Policy, Callable, Callable]:
+    """Full-size RT-1 for the robot above (30 fps data, history_stride=10) with its processors."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    config = RT1Config(pretrained_backbone_weights=None, device=device, history_stride=10, dataset_fps=30.0,
+                       dataset_tasks=["pick up the cube"], **overrides)
+    config.input_features = {f"observation.images.{c}": PolicyFeature(FeatureType.VISUAL, (3, 480, 640))
+                             for c in ROBOT_CAMERAS}
+    config.input_features["observation.state"] = PolicyFeature(FeatureType.STATE, (len(ROBOT_JOINTS),))
+    config.output_features = {"action": PolicyFeature(FeatureType.ACTION, (len(ROBOT_JOINTS),))}
+    n = len(ROBOT_JOINTS)
+    stats = {key: {"min": torch.full((n,), -100.0), "max": torch.full((n,), 100.0)}
+             for key in ("observation.state", "action")}
+    policy = RT1Policy(config).to(device).eval()
+    pre, post = make_pre_post_processors(config, dataset_stats=stats)
+    return policy, pre, post
+
+
+def _deploy_latency(device: str, ticks: int, warmup: int, **overrides) -> dict:
+    """One control tick as `lerobot-rollout`'s sync inference runs it: the robot's raw observation (uint8
+    640x480 frames, joint floats) -> LeRobot's `prepare_observation_for_inference` -> preprocessor ->
+    `select_action` -> postprocessor; per-tick p50 / p99 against a 30 fps and a 3 Hz budget."""
+    import numpy as np
+    from lerobot.policies.utils import prepare_observation_for_inference
+
+    policy, pre, post = _robot_policy(device, **overrides)
+    rng = np.random.default_rng(0)
+    policy.reset()
+    times = []
+    with torch.inference_mode():
+        for i in range(ticks + warmup):
+            raw = {f"observation.images.{c}": rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+                   for c in ROBOT_CAMERAS}
+            raw["observation.state"] = rng.uniform(-100, 100, len(ROBOT_JOINTS)).astype(np.float32)
+            _sync(device)
+            start = time.perf_counter()
+            observation = prepare_observation_for_inference(raw, torch.device(device), "pick up the cube", "so100")
+            post(policy.select_action(pre(observation))).cpu()
+            _sync(device)
+            if i >= warmup:
+                times.append((time.perf_counter() - start) * 1e3)
+    ordered = sorted(times)
+    p99 = ordered[min(len(ordered) - 1, math.ceil(0.99 * len(ordered)) - 1)]
+    row = {"p50_ms": round(statistics.median(ordered), 2), "p99_ms": round(p99, 2),
+           "mean_ms": round(statistics.fmean(ordered), 2), "n": len(ordered)}
+    row["holds_30fps"] = row["p99_ms"] <= 1e3 / 30
+    row["holds_3hz"] = row["p99_ms"] <= 1e3 / 3
+    return row
 
 
 def _train_setup(config: RT1Config, batch_size: int, device: str, hw,
@@ -502,6 +555,17 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
 
         if agreement_steps:
             result["select_action_bf16"] = _agreement(policy, agreement_steps, device, hw)
+
+    if "deploy" in sections:
+        # every_tick: a frame encoded and an action at each 30 fps tick; hold: the model at 3 Hz (every
+        # 10th tick), its action repeated in between (p99 is then the acting tick's latency)
+        result["deploy"] = {
+            "robot": f"{len(ROBOT_CAMERAS)} cameras 640x480 -> 300x300, {len(ROBOT_JOINTS)} joints, 30 fps data, "
+                     "history_stride=10",
+            "budget_ms": {"30fps": round(1e3 / 30, 2), "3hz": round(1e3 / 3, 2)},
+            "every_tick": _deploy_latency(device, max(10, steps), 3),
+            "hold": _deploy_latency(device, max(30, 3 * steps), 3, history_stride_control="hold"),
+        }
 
     full = _config(device, 11, hw)
     if "train_full_size" in sections:

@@ -115,3 +115,16 @@ def test_benchmark_phases_and_agreement_run():
     policy = RT1Policy(config).eval()
     agreement = bench._agreement(policy, 8, "cpu", HW)
     assert agreement["steps"] == 8 and set(agreement["fp32"]) == set(agreement["bf16"]) >= {"p50_ms", "p90_ms"}
+
+
+def test_deploy_latency_rows_time_the_robot_path():
+    # the deployed path of a CPU-sized RT-1 with the robot's cameras and joints; `hold` runs the model on
+    # every 10th tick only, so its median tick is a small fraction of acting at every tick
+    tiny = {k: v for k, v in TINY.items() if k not in ("device", "pretrained_backbone_weights")}
+    every = bench._deploy_latency("cpu", 10, 2, **tiny)
+    hold = bench._deploy_latency("cpu", 20, 2, history_stride_control="hold", **tiny)
+    assert every["n"] == 10 and hold["n"] == 20
+    for row in (every, hold):
+        assert row["p50_ms"] <= row["p99_ms"]
+        assert row["holds_30fps"] == (row["p99_ms"] <= 1e3 / 30) and row["holds_3hz"] == (row["p99_ms"] <= 1e3 / 3)
+    assert hold["p50_ms"] < every["p50_ms"] / 2, (hold, every)
