@@ -228,7 +228,7 @@ class RT1Policy(PreTrainedPolicy):
         an error naming both; without ``dataset_fps`` (a policy made without a dataset) nothing changes."""
         if self.config.dataset_fps is None:
             logging.warning("RT-1: this checkpoint does not say its training fps; its history is used as saved "
-                           "(history_stride=%d ticks).", self.config.history_stride)
+                            "(history_stride=%d ticks).", self.config.history_stride)
             return self.stride
         spacing = self.config.history_stride / self.config.dataset_fps
         ticks = spacing * fps
@@ -373,7 +373,8 @@ class RT1Policy(PreTrainedPolicy):
     @torch.no_grad()
     def step_logits(self, batch: dict[str, Tensor]) -> Tensor:
         """Like ``select_action`` (same history), but this step's logits (B, A, V), discrete dims limited to
-        their classes; their argmax is ``select_action``'s tokens. Not for the autoregressive ablation."""
+        their classes; their argmax is ``select_action``'s tokens. Every call encodes its frame, as an acting
+        tick (with ``hold``, call it on the spaced frames only). Not for the autoregressive ablation."""
         if self.config.autoregressive:
             raise NotImplementedError("step_logits: the autoregressive ablation decodes one dimension at a time.")
         with self._precision():

@@ -167,7 +167,7 @@ class RT1ImageFormatStep(ProcessorStep):
         for key in self.cameras:
             image = observation.get(key)
             if not isinstance(image, torch.Tensor):
-                continue  # a missing camera is named by the policy, which knows the batch's keys
+                continue  # a missing camera: RT1ObservationCheckStep has named it
             if image.shape[-3] != 3 and image.shape[-1] == 3:
                 image = image.movedim(-1, -3)
             if image.dim() < 3 or image.shape[-3] != 3:

@@ -223,3 +223,27 @@ def test_async_inference_serves_rt1_to_a_robot_client(robot_checkpoint, tmp_path
           f"{np.median(latencies):.1f} ms, max {max(latencies):.1f} ms; {len(sent)} actions reached the robot")
     assert len(latencies) >= 5 and len(sent) >= 3
     assert np.isfinite(sent).all()
+
+
+def test_policy_server_sets_the_history_for_its_fps_and_refuses_one_that_breaks_it(robot_checkpoint):
+    """In process: the server's policy instructions and action numbering for the 30 fps, stride-10 checkpoint."""
+    import pickle
+    from types import SimpleNamespace
+
+    import torch
+    from lerobot.async_inference.configs import PolicyServerConfig
+    from lerobot.async_inference.helpers import RemotePolicyConfig
+
+    from lerobot_rt1.policy_server import _server_class
+
+    _, checkpoint, _ = robot_checkpoint
+    specs = RemotePolicyConfig("rt1", str(checkpoint), lerobot_features={}, actions_per_chunk=1)
+    request, context = SimpleNamespace(data=pickle.dumps(specs)), SimpleNamespace(peer=lambda: "test-client")
+    with pytest.raises(ValueError, match=r"0.333 s apart \(30 fps data, history_stride=10\); at 4 Hz"):
+        _server_class()(PolicyServerConfig(fps=4)).SendPolicyInstructions(request, context)
+    server = _server_class()(PolicyServerConfig(fps=30))
+    server.SendPolicyInstructions(request, context)
+    assert server.policy.stride == 10 and server.policy.history.stride == 10
+    # the action answering the observation taken after action 7 is action 8, one tick later
+    [action] = server._time_action_chunk(100.0, [torch.zeros(6)], 7)
+    assert action.get_timestep() == 8 and action.get_timestamp() == pytest.approx(100.0 + 1 / 30)
