@@ -29,7 +29,9 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot_rt1.configuration_rt1 import RT1Config, cpu_has_fast_bfloat16
 from lerobot_rt1.film_efficientnet import RT1Conv2d
 from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION, RT1Policy
-from lerobot_rt1.scheduling import CPU_TRAINING_ENV
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))  # the scripts' launcher settings
+from scheduling import CPU_TRAINING_ENV  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
@@ -727,13 +729,17 @@ def main() -> None:
     parser.add_argument("--output", help="also write the JSON here")
     parser.add_argument("--markdown", action="store_true", help="also print the README's Markdown table")
     args = parser.parse_args()
+
+    def fail(message: str) -> None:  # one `error:` line (argparse's own error prints its usage first)
+        parser.exit(2, f"{parser.prog}: error: {message}\n")
+
     if args.device.startswith("cuda") and not torch.cuda.is_available():
-        parser.error(f"--device {args.device}: CUDA is not available here")
+        fail(f"--device {args.device}: CUDA is not available here")
     if args.output and not Path(args.output).resolve().parent.is_dir():
-        parser.error(f"--output {args.output}: its folder does not exist")
+        fail(f"--output {args.output}: its folder does not exist")
     for name in ("repeats", "steps", "train_repeats", "train_batch"):
         if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+            fail(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     result = run(args.device, args.repeats, args.steps, args.train_repeats, args.train_batch, args.agreement_steps,
                  args.compile, tuple(args.sections))
     text = json.dumps(result, indent=2)

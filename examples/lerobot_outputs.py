@@ -11,7 +11,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from lerobot_rt1.scheduling import lerobot_command
+from scheduling import lerobot_command
 
 
 def cli(name: str, *args: str, log: Path, echo: bool = False) -> float:

@@ -19,7 +19,8 @@ Every other argument is `lerobot-eval`'s, and LeRobot's own evaluation loop runs
   `--observation-crop=TOP,LEFT,HEIGHT,WIDTH` keeps that window of the frame before the resize, as
   `record_metaworld_demos.py --crop` did.
 - `--no-shadows` renders without MuJoCo's shadows and reflections, as `record_metaworld_demos.py
-  --no-shadows` recorded (about 4x cheaper a frame on a CPU).
+  --no-shadows` recorded (about 4x cheaper a frame on a CPU); `--no-multisampling` with it also without
+  anti-aliasing (another ~2x), as `--no-multisampling` recorded.
 - `--max-episode-steps=N` ends an episode after N steps instead of MetaWorld's fixed 500 (LeRobot
   0.6.1's `--env.episode_length` does not reach `MetaworldEnv`). A solved episode ends when it is
   solved either way, so a cap changes only how long a failure may keep trying; use the same cap for
@@ -36,14 +37,17 @@ from lerobot.envs.metaworld import MetaworldEnv
 sys.path.insert(0, str(Path(__file__).parent))
 from record_metaworld_demos import render_without_shadows, resize  # noqa: E402
 
+ERROR = f"{Path(__file__).name}: error: "  # a command-line error is this one line
 
 def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: int | None = None,
-                        crop: tuple[int, int, int, int] | None = None, shadows: bool = True) -> None:
+                        crop: tuple[int, int, int, int] | None = None, shadows: bool = True,
+                        multisampling: bool = True) -> None:
     """Change ``MetaworldEnv`` in this process (and the env workers it forks): ``render()`` returns the
     full frame of the latest observation instead of rendering again, episodes last at most
     ``max_episode_steps`` (None: MetaWorld's 500), and the ``pixels`` observation is resized to
     ``observation_size`` squared (None: 480x480 as rendered), from the window ``crop`` = (top, left,
-    height, width) of the frame (None: all of it); ``shadows=False`` renders as ``render_without_shadows``."""
+    height, width) of the frame (None: all of it); ``shadows=False`` renders as ``render_without_shadows``
+    (with ``multisampling``)."""
     if crop is not None and observation_size is None:
         raise ValueError("a crop needs an observation size to resize the window to")
     if not hasattr(MetaworldEnv, "_lerobot_methods"):
@@ -62,7 +66,7 @@ def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: 
         first = self._env is None
         ensure_env(self)
         if first and not shadows:
-            render_without_shadows(self)
+            render_without_shadows(self, multisampling)
 
     def _format_raw_obs(self, raw_obs):
         observation = format_obs(self, raw_obs)
@@ -88,25 +92,29 @@ def restore_metaworld_env() -> None:
 
 def main(argv: list[str]) -> None:
     options = {"--max-episode-steps": None, "--observation-size": None}
-    crop, shadows, rest = None, True, []
+    crop, shadows, multisampling, rest = None, True, True, []
     for arg in argv:
         name, _, value = arg.partition("=")
         if name == "--no-shadows":
             shadows = False
+        elif name == "--no-multisampling":
+            multisampling = False
         elif name == "--observation-crop":
             parts = value.split(",")
             if len(parts) != 4 or not all(p.isdigit() for p in parts):
-                raise SystemExit(f"--observation-crop must be TOP,LEFT,HEIGHT,WIDTH (4 integers), got {value!r}")
+                raise SystemExit(f"{ERROR}--observation-crop must be TOP,LEFT,HEIGHT,WIDTH (4 integers), got {value!r}")
             crop = tuple(map(int, parts))
         elif name in options:
             if not value.isdigit() or int(value) < 1:
-                raise SystemExit(f"{name} must be a positive integer, got {value!r}")
+                raise SystemExit(f"{ERROR}{name} must be a positive integer, got {value!r}")
             options[name] = int(value)
         else:
             rest.append(arg)
     if crop is not None and options["--observation-size"] is None:
-        raise SystemExit("--observation-crop needs --observation-size (the size the window is resized to)")
-    patch_metaworld_env(options["--max-episode-steps"], options["--observation-size"], crop, shadows)
+        raise SystemExit(f"{ERROR}--observation-crop needs --observation-size (the size the window is resized to)")
+    if not multisampling and shadows:
+        raise SystemExit(f"{ERROR}--no-multisampling goes with --no-shadows (as record_metaworld_demos.py records)")
+    patch_metaworld_env(options["--max-episode-steps"], options["--observation-size"], crop, shadows, multisampling)
     from lerobot.scripts.lerobot_eval import main as lerobot_eval
 
     sys.argv = [sys.argv[0], *rest]

@@ -19,8 +19,7 @@ import time
 from pathlib import Path
 
 from record_pusht_demos import record
-
-from lerobot_rt1.scheduling import lerobot_command
+from scheduling import lerobot_command
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -34,9 +34,8 @@ import torch
 import torch.nn.functional as F
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.envs.metaworld import TASK_DESCRIPTIONS, MetaworldEnv
+from scheduling import preserve_scheduling
 from tqdm import tqdm
-
-from lerobot_rt1.scheduling import preserve_scheduling
 
 warnings.filterwarnings("ignore", message="Cannot enable progress bars")  # (that variable outranking LeRobot)
 # MetaWorld's scripted experts warn that their gains exceed [-1, 1]; the env clips them, and so does the recorder.
@@ -60,11 +59,15 @@ def resize(frame: np.ndarray, size: int, crop: tuple[int, int, int, int] | None 
     return (x[0].permute(1, 2, 0) * 255).round().clamp(0, 255).byte().numpy()
 
 
-def render_without_shadows(env: MetaworldEnv) -> None:
+def render_without_shadows(env: MetaworldEnv, multisampling: bool = True) -> None:
     """Make ``env`` render its scene without MuJoCo's shadows and floor reflections, from its first frame on:
     the same objects and camera at a fraction of the CPU time of a software-rendered frame (~4x less on
-    2 cores). Recording and evaluation must then both render this way."""
+    2 cores). ``multisampling=False`` also turns off the renderer's 4x anti-aliasing (another ~2x; set
+    before the renderer is made, so before the env's first frame). Recording and evaluation must then
+    both render this way."""
     env._ensure_env()
+    if not multisampling:
+        env._env.model.vis.quality.offsamples = 0
     scene = env._env.mujoco_renderer._get_viewer("rgb_array").scn
     scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
     scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
@@ -84,7 +87,8 @@ def episode_counts(tasks: list[str], default: int, overrides: list[str] | None =
 
 
 def _open_copy(root: Path, source: Path, tasks: list[str], size: int, max_steps: int, seed: int,
-               crop: tuple[int, int, int, int] | None, shadows: bool) -> tuple[LeRobotDataset, dict]:
+               crop: tuple[int, int, int, int] | None, shadows: bool,
+               multisampling: bool = True) -> tuple[LeRobotDataset, dict]:
     """Copy the recording ``source`` (finished, or a snapshot of an unfinished one) to ``root`` and open it
     for more episodes; returns it with ``source``'s summary."""
     summary_file = source / "recording_summary.json"
@@ -92,10 +96,11 @@ def _open_copy(root: Path, source: Path, tasks: list[str], size: int, max_steps:
         raise FileNotFoundError(f"{summary_file} not found: --extend needs a finished recording")
     summary = json.loads(summary_file.read_text())
     theirs = (list(summary["tasks"]), summary["size"], summary.get("crop"), summary["max_steps"], summary["seed"],
-              summary.get("shadows", True))
-    ours = (tasks[:len(summary["tasks"])], size, list(crop) if crop else None, max_steps, seed, shadows)
+              summary.get("shadows", True), summary.get("multisampling", True))
+    ours = (tasks[:len(summary["tasks"])], size, list(crop) if crop else None, max_steps, seed, shadows, multisampling)
     if theirs != ours:
-        raise ValueError(f"{source} was recorded with (tasks, size, crop, max_steps, seed, shadows) = {theirs}, "
+        raise ValueError(f"{source} was recorded with (tasks, size, crop, max_steps, seed, shadows, multisampling) = "
+                         f"{theirs}, "
                          f"not {ours}: it cannot be extended or continued with these settings")
     shutil.copytree(source, root)
     (root / "recording_summary.json").unlink()  # written again once the recording is finished
@@ -137,7 +142,7 @@ def _take_snapshot(dataset: LeRobotDataset, root: Path, summary: dict) -> LeRobo
 
 def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: int, max_steps: int, seed: int,
            verbose: bool = True, crop: tuple[int, int, int, int] | None = None, extend: Path | None = None,
-           snapshot_every: int = 10, shadows: bool = True) -> dict:
+           snapshot_every: int = 10, shadows: bool = True, multisampling: bool = True) -> dict:
     """Record ``episodes`` successful expert episodes of each task (an int, or {task: n}) into ``root``.
 
     Attempt ``a`` of the ``i``-th task uses seed ``seed + 1000 * i + a``. ``extend``: start from a copy of
@@ -148,7 +153,7 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
     ``snapshot_dir(root)``; a recording that stopped (``root`` without ``recording_summary.json``) is
     continued from its last snapshot by the same call, with the same episodes and seeds as if it had
     not stopped. The snapshot is removed once ``root`` is finished. ``shadows=False`` renders every frame
-    with ``render_without_shadows``.
+    with ``render_without_shadows`` (``multisampling=False`` too: also without anti-aliasing).
     """
     counts = episodes if isinstance(episodes, dict) else dict.fromkeys(tasks, episodes)
     if sorted(counts) != sorted(tasks):
@@ -159,7 +164,7 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
     snapshot = _last_snapshot(root)
     if snapshot is not None:  # an interrupted recording: what it wrote after its last snapshot is dropped
         shutil.rmtree(root, ignore_errors=True)
-        dataset, summary = _open_copy(root, snapshot, tasks, size, max_steps, seed, crop, shadows)
+        dataset, summary = _open_copy(root, snapshot, tasks, size, max_steps, seed, crop, shadows, multisampling)
         summary["resumed"] = summary.get("resumed", 0) + 1
         if verbose:
             print(f"Continuing the recording from {snapshot}: "
@@ -177,8 +182,10 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
                    "max_steps": max_steps, "wall_s": 0.0}
         if not shadows:
             summary["shadows"] = False
+        if not multisampling:
+            summary["multisampling"] = False
     else:
-        dataset, summary = _open_copy(root, Path(extend), tasks, size, max_steps, seed, crop, shadows)
+        dataset, summary = _open_copy(root, Path(extend), tasks, size, max_steps, seed, crop, shadows, multisampling)
         if len(summary["tasks"]) != len(tasks):
             raise ValueError(f"{extend} holds the tasks {list(summary['tasks'])}, not {tasks}: --extend needs a "
                              "finished recording of the same tasks")
@@ -209,7 +216,7 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
 
         env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
         if not shadows:
-            render_without_shadows(env)
+            render_without_shadows(env, multisampling)
         bar = tqdm(total=counts[task], initial=len(seeds), desc=f"Recording {task}", unit="episode")
         while len(seeds) < counts[task]:
             attempt = len(seeds) + len(skipped_seeds)  # every earlier attempt was kept or skipped
@@ -275,10 +282,14 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-shadows", action="store_true",
                         help="render without MuJoCo's shadows and reflections (~4x cheaper; evaluate the same way)")
+    parser.add_argument("--no-multisampling", action="store_true",
+                        help="with --no-shadows: also without anti-aliasing (~2x cheaper again; evaluate the same way)")
     args = parser.parse_args()
+    if args.no_multisampling and not args.no_shadows:
+        parser.exit(2, f"{parser.prog}: error: --no-multisampling goes with --no-shadows\n")
     counts = episode_counts(args.tasks, args.episodes, args.task_episodes)
     record(args.root, args.tasks, counts, args.size, args.max_steps, args.seed, crop=args.crop, extend=args.extend,
-           shadows=not args.no_shadows)
+           shadows=not args.no_shadows, multisampling=not args.no_multisampling)
 
 
 if __name__ == "__main__":

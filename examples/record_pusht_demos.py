@@ -18,9 +18,8 @@ import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.envs.configs import PushtEnv
 from pusht_expert import PushTExpert
+from scheduling import preserve_scheduling
 from tqdm import tqdm
-
-from lerobot_rt1.scheduling import preserve_scheduling
 
 
 def eval_task_string(env: gym.Env) -> str:

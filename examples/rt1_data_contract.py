@@ -22,10 +22,10 @@ import numpy as np
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.policies.factory import make_pre_post_processors
+from scheduling import preserve_scheduling, run
 
 from lerobot_rt1 import RT1Policy
 from lerobot_rt1.instruction_embedding import shared_embedder
-from lerobot_rt1.scheduling import preserve_scheduling, run
 
 INSTRUCTIONS = ["pick coke can", "open middle drawer", "move blue chip near sponge"]
 ACTION_NAMES = ["mode", "world_x", "world_y", "world_z", "roll", "pitch", "yaw", "gripper",
@@ -35,6 +35,8 @@ TINY = ["--policy.vision_backbone=efficientnet_b0", "--policy.pretrained_backbon
         "--policy.image_size=[64,80]", "--policy.num_image_tokens=8", "--policy.dim_model=128",
         "--policy.num_layers=2", "--policy.num_heads=4", "--policy.head_dim=32"]
 
+
+ERROR = f"{Path(__file__).name}: error: "  # a command-line error is this one line
 
 def build(root: Path, episodes: int, length: int, seed: int) -> None:
     rng = np.random.default_rng(seed)
@@ -98,7 +100,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200)
     args = parser.parse_args()
     if args.out.exists():
-        raise SystemExit(f"{args.out} exists; choose another --out")
+        raise SystemExit(f"{ERROR}{args.out} exists; choose another --out")
     build(args.out / "dataset", args.episodes, args.length, seed=0)
     print(f"Built {args.episodes} episodes in {args.out / 'dataset'}", flush=True)
     run([

@@ -19,7 +19,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-BINNING_RULES = ("uniform", "rt1_official")
+from lerobot_rt1.configuration_rt1 import BINNING_RULES
 
 
 class ActionTokenizer:

@@ -2,23 +2,27 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import platform
+import tempfile
 from dataclasses import dataclass, field
 from functools import cache
+from pathlib import Path
 from typing import Any
 
-import draccus.parsers.decoding as _draccus_decoding
 import torch
+from huggingface_hub.constants import CONFIG_NAME
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import FeatureType
 from lerobot.optim import AdamConfig, OptimizerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from lerobot_rt1.action_tokenizer import BINNING_RULES
-from lerobot_rt1.film_efficientnet import PADDING_MODES, token_grid
-from lerobot_rt1.history import STRIDE_CONTROLS
-from lerobot_rt1.transformer import FEED_FORWARD_TYPES
+# The allowed values of the string fields (the modules that implement them check them too).
+BINNING_RULES = ("uniform", "rt1_official")  # action_tokenizer.py
+PADDING_MODES = ("tf_same", "symmetric")  # film_efficientnet.py
+STRIDE_CONTROLS = ("every_tick", "hold")  # history.py / RT1Policy
+FEED_FORWARD_TYPES = ("linear", "gelu", "swiglu")  # transformer.py
 
 
 @OptimizerConfig.register_subclass("rt1_adam")
@@ -83,10 +87,13 @@ class RT1Config(PreTrainedConfig):
             applies ImageNet statistics itself); actions go to [-1, 1] by MIN_MAX (or QUANTILES) before binning.
         instruction_key: a dataset feature holding a precomputed 512-d instruction embedding; None embeds
             the ``task`` string.
+        instruction: the instruction for observations that come without one (an env without language,
+            such as PushT under ``lerobot-eval``: ``--policy.instruction="push the T"``). None: the training
+            data's task when it had one; a policy trained on several tasks then refuses, saying how to give one.
         use_state: add one ``observation.state`` token per frame (RT-1 uses images only).
-        dataset_fps / dataset_tasks: the training data's fps and task strings, written by ``lerobot-train``
+        dataset_fps / dataset_tasks: the training data's fps and task strings, saved with a policy trained on a dataset
             (None / empty for a policy made without a dataset). The policy server checks a robot's fps against
-            ``dataset_fps``; a single-task policy given no instruction takes its one task (see the preprocessor).
+            ``dataset_fps``; a single-task policy given no instruction takes its one task (see ``instruction``).
 
     Image tokenizer:
         vision_backbone: torchvision EfficientNet, ``efficientnet_b3`` as in RT-1 (b0..b7).
@@ -144,6 +151,7 @@ class RT1Config(PreTrainedConfig):
         }
     )
     instruction_key: str | None = None
+    instruction: str | None = None
     use_state: bool = False
     dataset_fps: float | None = None
     dataset_tasks: list[str] = field(default_factory=list)
@@ -227,6 +235,8 @@ class RT1Config(PreTrainedConfig):
     def tokens_per_image(self) -> int:
         if self.use_token_learner:
             return self.num_image_tokens
+        from lerobot_rt1.film_efficientnet import token_grid  # (torchvision: only when needed)
+
         h, w = token_grid(self.image_size, self.backbone_padding)
         return h * w
 
@@ -318,6 +328,23 @@ class RT1Config(PreTrainedConfig):
     def reward_delta_indices(self) -> None:
         return None
 
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, **kwargs: Any) -> RT1Config:
+        """LeRobot's ``PreTrainedConfig.from_pretrained`` (same arguments, ``cli_overrides`` included) after
+        ``upgrade_saved_fields``: a config saved by an earlier version of this plugin loads as today's."""
+        hub = {k: kwargs[k] for k in _HUB_ARGUMENTS if k in kwargs}
+        saved = json.loads(Path(_config_file(pretrained_name_or_path, hub)).read_text())
+        upgraded = upgrade_saved_fields(saved)
+        if upgraded == saved:
+            config = PreTrainedConfig.from_pretrained(pretrained_name_or_path, **kwargs)
+        else:
+            with tempfile.TemporaryDirectory() as folder:
+                (Path(folder) / CONFIG_NAME).write_text(json.dumps(upgraded))
+                config = PreTrainedConfig.from_pretrained(folder, cli_overrides=kwargs.get("cli_overrides", []))
+        if not isinstance(config, RT1Config):
+            raise ValueError(f"{pretrained_name_or_path} holds a `{config.type}` policy, not RT-1.")
+        return config
+
 
 # ---- configs saved by earlier versions ---------------------------------------------------------------
 
@@ -329,9 +356,29 @@ DROPPED_FIELDS = ("compile_backend", "cpu_keep_freed_memory", "cpu_depthwise_tap
 depthwise gradient and fused Adam are automatic, the allocator and compile backend environment settings)."""
 
 
+_HUB_ARGUMENTS = ("force_download", "resume_download", "proxies", "token", "cache_dir", "local_files_only",
+                  "revision")
+
+
+def _config_file(pretrained_name_or_path: str | Path, hub: dict[str, Any]) -> str:
+    """The ``config.json`` of a checkpoint folder, or of a Hub repo (from the Hub's cache when offline)."""
+    folder = Path(pretrained_name_or_path)
+    if not folder.is_dir() and (folder.is_absolute() or str(pretrained_name_or_path).startswith(".")):
+        raise FileNotFoundError(f"No {CONFIG_NAME} in {folder}: no such folder.")
+    if folder.is_dir():
+        if not (folder / CONFIG_NAME).is_file():
+            raise FileNotFoundError(f"No {CONFIG_NAME} in {folder}: not a saved policy folder (pretrained_model).")
+        return str(folder / CONFIG_NAME)
+    from huggingface_hub import hf_hub_download
+
+    return hf_hub_download(repo_id=str(pretrained_name_or_path), filename=CONFIG_NAME, **hub)
+
+
 def upgrade_saved_fields(saved: dict[str, Any]) -> dict[str, Any]:
     """A saved RT-1 config (``config.json``, or the ``policy`` of ``train_config.json``) with the fields of
-    earlier versions renamed or dropped, so every earlier checkpoint loads and resumes."""
+    earlier versions renamed or dropped. ``RT1Config.from_pretrained`` (and so ``RT1Policy.from_pretrained``)
+    applies it on load; ``python -m lerobot_rt1.upgrade_checkpoint`` writes it into a checkpoint folder for
+    LeRobot's own loaders (``lerobot-eval --policy.path``, ``lerobot-train --resume``)."""
     saved = dict(saved)
     for old, new in RENAMED_FIELDS.items():
         if old in saved:
@@ -340,22 +387,3 @@ def upgrade_saved_fields(saved: dict[str, Any]) -> dict[str, Any]:
     for old in DROPPED_FIELDS:
         saved.pop(old, None)
     return saved
-
-
-def _upgrading(decode_dataclass):
-    """draccus' decoding of dataclasses, after ``upgrade_saved_fields`` for an RT1Config. ``config.json`` and
-    ``train_config.json``'s policy both pass here. (draccus' own hook, ``decode.register``, would make the
-    config one opaque value for the command line, losing ``--policy.<field>``.)"""
-
-    def decode(cls: type, raw: Any, path=()) -> Any:
-        if isinstance(cls, type) and issubclass(cls, RT1Config) and isinstance(raw, dict):
-            raw = upgrade_saved_fields(raw)
-        return decode_dataclass(cls, raw, path)
-
-    decode.upgrades_rt1 = True
-    return decode
-
-
-if not getattr(_draccus_decoding.decode_dataclass, "upgrades_rt1", False):
-    _draccus_decoding.decode_dataclass = _upgrading(_draccus_decoding.decode_dataclass)
-    _draccus_decoding.get_decoding_fn.cache_clear()

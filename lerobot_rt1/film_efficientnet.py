@@ -24,15 +24,17 @@ from torch import Tensor, nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 from torchvision.ops.misc import Conv2dNormActivation
 
+from lerobot_rt1.configuration_rt1 import PADDING_MODES
 from lerobot_rt1.film import FiLM
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-PADDING_MODES = ("tf_same", "symmetric")
 
-DEPTHWISE_TAP_GRAD = os.environ.get("LEROBOT_RT1_DEPTHWISE_TAP_GRAD", "1") != "0"
-"""Whether new encoders sum overhanging depthwise weight gradients tap by tap on a CPU (``RT1Conv2d``);
-``LEROBOT_RT1_DEPTHWISE_TAP_GRAD=0`` leaves them to oneDNN, to compare the two."""
+def depthwise_tap_grad() -> bool:
+    """Whether new encoders sum their stride-1 depthwise weight gradients tap by tap on the CPU (the default);
+    ``LEROBOT_RT1_DEPTHWISE_TAP_GRAD=0`` in the environment when an encoder is built leaves them to oneDNN,
+    to compare the two."""
+    return os.environ.get("LEROBOT_RT1_DEPTHWISE_TAP_GRAD", "1") != "0"
 
 
 class _DepthwiseConvTapGrad(torch.autograd.Function):
@@ -200,7 +202,7 @@ class FiLMEfficientNet(nn.Module):
         if padding not in PADDING_MODES:
             raise ValueError(f"Unknown backbone padding {padding!r}; expected one of {PADDING_MODES}.")
         features = build_efficientnet(backbone, weights, stochastic_depth)
-        _adapt_convs(features, tf_same=padding == "tf_same", cpu_tap_grad=DEPTHWISE_TAP_GRAD)
+        _adapt_convs(features, tf_same=padding == "tf_same", cpu_tap_grad=depthwise_tap_grad())
         self.image_size = tuple(image_size)
         self.use_film = use_film
         self.stem = features[0]

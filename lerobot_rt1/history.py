@@ -9,8 +9,6 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-STRIDE_CONTROLS = ("every_tick", "hold")
-
 
 class FrameHistory:
     """The tokens of each of B environments' recent frames, so that each step encodes only its new frame.

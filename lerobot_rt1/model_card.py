@@ -1,8 +1,9 @@
-"""The model card (``README.md``) every saved RT-1 checkpoint carries.
+"""RT-1's part of a checkpoint's model card: how this checkpoint differs from RT-1, and its evaluation.
 
-``RT1Policy.save_pretrained`` writes it (``write_for_policy``: every ``lerobot-train`` checkpoint) and
-``push_to_hub`` uploads it (``hub_card``); ``python -m lerobot_rt1.model_card --checkpoint DIR --eval-info
-eval_info.json`` rewrites it with evaluation results. Offline: nothing here touches the network.
+``push_to_hub`` uploads LeRobot's card (``PreTrainedPolicy.generate_model_card``: dataset, fps, tasks,
+training steps) with this section added. ``python -m lerobot_rt1.model_card --checkpoint DIR
+[--eval-info eval_info.json --env "..."]`` writes a checkpoint folder's ``README.md`` for an upload by hand:
+Hub metadata, this section and ``lerobot-eval``'s results. Offline: nothing here touches the network.
 """
 
 from __future__ import annotations
@@ -10,7 +11,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 from pathlib import Path
 
 from lerobot_rt1.configuration_rt1 import RT1Config
@@ -52,46 +52,26 @@ def _value(v: object) -> str:
     return str(v)
 
 
-def model_card(
-    config: RT1Config,
-    *,
-    num_parameters: int | None = None,
-    dataset: dict | None = None,
-    training: dict | None = None,
-    evaluation: dict | None = None,
-    repo_id: str | None = None,
-) -> str:
-    """Markdown (with Hub metadata) describing an RT-1 checkpoint.
-
-    dataset: ``repo_id`` and, when known, ``episodes``, ``frames``, ``fps``. training: ``steps``,
-    ``batch_size``, ``seed`` (each optional). evaluation: an ``eval_info.json`` dict of ``lerobot-eval``,
-    with an optional ``env`` label.
-    """
-    datasets = [dataset["repo_id"]] if dataset and dataset.get("repo_id") else []
-    meta = ["---", f"license: {config.license or 'apache-2.0'}", "library_name: lerobot", "pipeline_tag: robotics",
-            "tags:", *[f"- {t}" for t in dict.fromkeys(["robotics", "lerobot", "rt1", *(config.tags or [])])]]
-    if datasets:
-        meta += ["datasets:", *[f"- {d}" for d in datasets]]
-    meta.append("---")
-
-    state = f"`observation.state` {tuple(config.robot_state_feature.shape)}" if config.use_state else "not used"
+def rt1_section(config: RT1Config, evaluation: dict | None = None) -> str:
+    """Markdown: what RT-1 is, this checkpoint's inputs and outputs, the fields that differ from RT-1's
+    published configuration and, with ``evaluation`` (a ``lerobot-eval`` ``eval_info.json``, with an
+    optional ``env`` label), its results."""
     cameras = ", ".join(f"`{k}` {tuple(v.shape)}" for k, v in config.image_features.items()) or "none"
-    size = f" ({num_parameters / 1e6:.1f} M parameters)" if num_parameters else ""
+    state = f"`observation.state` {tuple(config.robot_state_feature.shape)}" if config.use_state else "not used"
+    instruction = "the `task` string" if config.instruction_key is None else f"`{config.instruction_key}`"
     lines = [
-        *meta, "",
-        "# RT-1 policy for LeRobot", "",
-        f"An RT-1 policy{size}: Robotics Transformer 1 (Brohan et al. 2022, "
-        "[arXiv:2212.06817](https://arxiv.org/abs/2212.06817)), trained with LeRobot's `lerobot-train` through the "
-        "`lerobot_policy_rt1` plugin. Each camera frame goes through a FiLM-EfficientNet conditioned on the "
+        "## RT-1", "",
+        "Robotics Transformer 1 (Brohan et al. 2022, [arXiv:2212.06817](https://arxiv.org/abs/2212.06817)) through "
+        "the `lerobot_policy_rt1` plugin (`pip install lerobot_policy_rt1`; `RT1Policy.from_pretrained`, "
+        "`lerobot-eval --policy.path=...`). Each camera frame goes through a FiLM-EfficientNet conditioned on the "
         "instruction (Universal Sentence Encoder, 512-d), TokenLearner compresses it to a few tokens, and a "
         f"decoder-only transformer over {config.n_obs_steps} frames predicts one of {config.num_bins} tokens per "
         "action dimension.", "",
-        "## Inputs and outputs", "",
         f"- cameras: {cameras}, resized to {tuple(config.image_size)}",
-        f"- instruction: {'the `task` string' if config.instruction_key is None else f'`{config.instruction_key}`'}",
+        f"- instruction: {instruction}",
         f"- state: {state}",
-        f"- action: {config.action_dim}-d, {config.num_bins} bins per dimension ({config.action_binning} binning)", "",
-        "## Configuration", "",
+        f"- action: {config.action_dim}-d, {config.num_bins} bins per dimension ({config.action_binning} binning)",
+        "",
     ]
     diffs = differences_from_rt1(config)
     if diffs:
@@ -100,17 +80,6 @@ def model_card(
                   *[f"| `{name}` | {_value(mine)} | {_value(theirs)} |" for name, mine, theirs in diffs]]
     else:
         lines.append("RT-1's published configuration, unchanged.")
-    lines += ["", "## Training", ""]
-    if dataset or training:
-        if dataset:
-            extra = ", ".join(f"{dataset[k]} {k}" for k in ("episodes", "frames") if dataset.get(k) is not None)
-            fps = f" at {dataset['fps']} fps" if dataset.get("fps") else ""
-            lines.append(f"- dataset: `{dataset.get('repo_id', 'unknown')}`" + (f" ({extra}{fps})" if extra else ""))
-        for key in ("steps", "batch_size", "seed"):
-            if training and training.get(key) is not None:
-                lines.append(f"- {key.replace('_', ' ')}: {training[key]}")
-    else:
-        lines.append("Not recorded with this checkpoint.")
     if evaluation:
         overall = evaluation.get("overall", evaluation)
         env = f" in `{evaluation['env']}`" if evaluation.get("env") else ""
@@ -123,101 +92,27 @@ def model_card(
             lines += ["", "| task | success | episodes |", "|---|---|---|",
                       *[f"| {k} | {v.get('pc_success', float('nan')):.1f}% | {v.get('n_episodes', '?')} |"
                         for k, v in per_task.items()]]
-    path = repo_id or "<this folder or repo id>"
-    lines += [
-        "", "## Use it", "",
-        "```bash", "pip install lerobot_policy_rt1", f"lerobot-eval --policy.path={path} --env.type=<env> ...", "```",
-        "",
-        "```python",
-        "from lerobot.policies.factory import make_pre_post_processors",
-        "from lerobot_rt1 import RT1Policy", "",
-        f'policy = RT1Policy.from_pretrained("{path}")',
-        f'pre, post = make_pre_post_processors(policy.config, pretrained_path="{path}")',
-        'action = post(policy.select_action(pre(observation)))  # observation: frames (+ state) and "task"',
-        "```", "",
-        "## License", "",
-        f"The code is Apache-2.0; this checkpoint is released under `{config.license or 'apache-2.0'}`, subject to "
-        "the terms of the data it was trained on.", "",
-        "## Citation", "", "```bibtex", CITATION, "```", "",
-    ]
+    lines += ["", "```bibtex", CITATION, "```", ""]
     return "\n".join(lines)
 
 
-def _count_parameters(weights: Path) -> int | None:
-    if not weights.is_file():
-        return None
-    from safetensors import safe_open
-
-    with safe_open(str(weights), framework="pt") as f:
-        return sum(math.prod(f.get_slice(key).get_shape()) for key in f.keys())
-
-
-def dataset_summary(dataset_meta) -> dict | None:
-    """What the card says of a ``LeRobotDatasetMetadata`` (None when there is none)."""
-    if dataset_meta is None:
-        return None
-    return {"repo_id": getattr(dataset_meta, "repo_id", None),
-            "episodes": getattr(dataset_meta, "total_episodes", None),
-            "frames": getattr(dataset_meta, "total_frames", None), "fps": getattr(dataset_meta, "fps", None)}
-
-
-def checkpoint_step(save_directory: Path) -> int | None:
-    """The step of a ``lerobot-train`` checkpoint folder (``checkpoints/<step>/pretrained_model``)."""
-    name = Path(save_directory).resolve().parent.name
-    return int(name) if name.isdigit() else None
-
-
-def write_for_policy(policy, save_directory: Path) -> Path:
-    """The card of a policy being saved to ``save_directory`` (its step, when a ``lerobot-train`` checkpoint)."""
-    step = checkpoint_step(save_directory)
-    out = Path(save_directory) / "README.md"
-    out.write_text(model_card(policy.config, num_parameters=sum(p.numel() for p in policy.parameters()),
-                              dataset=policy.dataset, training={"steps": step} if step else None,
-                              repo_id=policy.config.repo_id))
-    return out
-
-
-def hub_card(policy, dataset_repo_id: str, cfg=None, dataset_meta=None):
-    """The ``huggingface_hub.ModelCard`` that ``push_model_to_hub`` uploads, with the run's dataset and steps."""
-    from huggingface_hub import ModelCard
-
-    dataset = {**(dataset_summary(dataset_meta) or policy.dataset or {}), "repo_id": dataset_repo_id}
-    training = {"steps": cfg.steps, "batch_size": cfg.batch_size, "seed": cfg.seed} if cfg is not None else None
-    return ModelCard(model_card(policy.config, num_parameters=sum(p.numel() for p in policy.parameters()),
-                                dataset=dataset, training=training, repo_id=policy.config.repo_id))
-
-
 def write_model_card(checkpoint: Path, eval_info: Path | None = None, env: str | None = None) -> Path:
-    """(Re)write ``checkpoint/README.md`` from the files in it (config, weights, ``train_config.json``
-    when present) and, optionally, a ``lerobot-eval`` ``eval_info.json``."""
-    from lerobot.configs.policies import PreTrainedConfig
-
+    """Write ``checkpoint/README.md``: Hub metadata (the dataset from ``train_config.json`` when present), the
+    RT-1 section and, optionally, a ``lerobot-eval`` ``eval_info.json``."""
     checkpoint = Path(checkpoint)
-    if not (checkpoint / "config.json").is_file():
-        raise FileNotFoundError(f"No config.json in {checkpoint}: not a saved policy folder (pretrained_model).")
-    config = PreTrainedConfig.from_pretrained(checkpoint)
-    if not isinstance(config, RT1Config):
-        raise ValueError(f"{checkpoint} holds a `{config.type}` policy, not RT-1.")
-    dataset = training = None
+    config = RT1Config.from_pretrained(checkpoint)
     train_file = checkpoint / "train_config.json"
-    if train_file.is_file():
-        train = json.loads(train_file.read_text())
-        dataset = {"repo_id": (train.get("dataset") or {}).get("repo_id")}
-        training = {"steps": train.get("steps"), "batch_size": train.get("batch_size"), "seed": train.get("seed")}
-        step_file = checkpoint.parent / "training_state/training_step.json"
-        if step_file.is_file():
-            training["steps"] = json.loads(step_file.read_text())["step"]
+    dataset = (json.loads(train_file.read_text()).get("dataset") or {}).get("repo_id") if train_file.is_file() else None
     evaluation = None
     if eval_info is not None:
         if not Path(eval_info).is_file():
             raise FileNotFoundError(f"--eval-info {eval_info}: no such file (lerobot-eval writes eval_info.json).")
-        evaluation = json.loads(Path(eval_info).read_text())
-        if env:
-            evaluation["env"] = env
-    text = model_card(config, num_parameters=_count_parameters(checkpoint / "model.safetensors"), dataset=dataset,
-                      training=training, evaluation=evaluation, repo_id=config.repo_id)
+        evaluation = {**json.loads(Path(eval_info).read_text()), **({"env": env} if env else {})}
+    tags = dict.fromkeys(["robotics", "lerobot", "rt1", *(config.tags or [])])
+    meta = ["---", f"license: {config.license or 'apache-2.0'}", "library_name: lerobot", "pipeline_tag: robotics",
+            "tags:", *[f"- {t}" for t in tags], *(["datasets:", f"- {dataset}"] if dataset else []), "---", ""]
     out = checkpoint / "README.md"
-    out.write_text(text)
+    out.write_text("\n".join([*meta, "# RT-1 policy for LeRobot", "", rt1_section(config, evaluation)]))
     return out
 
 

@@ -16,17 +16,17 @@ One batch's path: cameras (B, T, 3, H, W) and the instruction embedding (B, 512)
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import os
+from functools import cache
 from pathlib import Path
 
 import safetensors
 import torch
 import torch.nn.functional as F
-from lerobot.configs.policies import PreTrainedConfig
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, ACTION_TOKENS, OBS_STATE
-from safetensors.torch import load_file
 from torch import Tensor, nn
 
 from lerobot_rt1.action_tokenizer import ActionTokenizer
@@ -41,8 +41,16 @@ from lerobot_rt1.transformer import Transformer, rt1_attention_mask
 OBS_INSTRUCTION = "observation.language.embedding"
 """Batch key of the (B, 512) instruction embedding written by the preprocessor."""
 
-COMPILE_BACKEND = os.environ.get("LEROBOT_RT1_COMPILE_BACKEND", "inductor")
-"""``torch.compile`` backend of ``compile_model`` (``aot_eager`` only traces: quick, for tests)."""
+OBS_NO_INSTRUCTION = "observation.language.missing"
+"""Batch key of a (B,) bool mask the preprocessor writes when some observations came without a ``task``:
+the policy gives those its default instruction (``RT1Config.instruction``, or its one training task)."""
+
+
+
+def compile_backend() -> str:
+    """``torch.compile`` backend of ``compile_model``: inductor, unless ``LEROBOT_RT1_COMPILE_BACKEND`` names
+    another when the model is built (``aot_eager`` only traces: quick, for tests)."""
+    return os.environ.get("LEROBOT_RT1_COMPILE_BACKEND", "inductor")
 
 
 class RT1(nn.Module):
@@ -96,7 +104,7 @@ class RT1(nn.Module):
             # Compiled in place: parameter names, and so checkpoints, stay those of the eager model.
             for part in (self.vision, self.token_learner, self.transformer):
                 if part is not None:
-                    part.compile(backend=COMPILE_BACKEND)
+                    part.compile(backend=compile_backend())
 
     def encode_frames(self, images: list[Tensor], instruction: Tensor, state: Tensor | None = None) -> Tensor:
         """Tokens of each frame, computed independently per frame.
@@ -160,16 +168,10 @@ class RT1(nn.Module):
         return self.decode(self.encode_frames(images, instruction, state), action_tokens, pad)
 
 
-def _model_card():
-    """``lerobot_rt1.model_card``, imported when first used (it is also a command line, ``python -m``)."""
-    from lerobot_rt1 import model_card
-
-    return model_card
-
-
-def _check_same_features(config: RT1Config, saved: RT1Config, checkpoint: str) -> None:
-    """The action size and cameras asked for (e.g. from an env at ``lerobot-eval``) must be the checkpoint's
-    own: fail before the first step, naming both."""
+def _check_same_action(config: RT1Config, saved: RT1Config, checkpoint: str) -> None:
+    """The action size asked for (``make_policy`` sets it from the env at ``lerobot-eval``) must be the
+    checkpoint's own: fail before the first step, naming both. (Cameras: LeRobot's
+    ``validate_visual_features_consistency``, then the preprocessor's observation check.)"""
     if saved.action_feature is not None and config.action_feature is not None and (
         saved.action_dim != config.action_dim
     ):
@@ -178,11 +180,25 @@ def _check_same_features(config: RT1Config, saved: RT1Config, checkpoint: str) -
             f"configured (e.g. from the env's features) for a {config.action_dim}-d action. Evaluate it in an env "
             "with the same action space."
         )
-    if saved.image_features and sorted(saved.image_features) != sorted(config.image_features):
-        raise ValueError(
-            f"The checkpoint {checkpoint} was trained with cameras {sorted(saved.image_features)}, but this policy "
-            f"is configured with {sorted(config.image_features)}."
-        )
+
+
+def _say_if_saved_by_an_earlier_version(checkpoint: str | Path) -> None:
+    """A warning, for a checkpoint folder whose files LeRobot's own loaders would read as an earlier version
+    wrote them (its preprocessor without today's frame formatting and observation check)."""
+    from lerobot_rt1.upgrade_checkpoint import needs_upgrade
+
+    if Path(checkpoint).is_dir() and needs_upgrade(Path(checkpoint)):
+        logging.warning("RT-1: %s was saved by an earlier version of lerobot_rt1; RT1Policy loads it, but for "
+                        "its preprocessor and LeRobot's command lines run `python -m lerobot_rt1.upgrade_checkpoint "
+                        "%s` once.", checkpoint, checkpoint)
+
+
+@cache
+def _embedded(text: str) -> Tensor:
+    """The (512,) USE embedding of one instruction, computed once per process."""
+    from lerobot_rt1.instruction_embedding import shared_embedder
+
+    return shared_embedder()([text])[0]
 
 
 class RT1Policy(PreTrainedPolicy):
@@ -197,20 +213,22 @@ class RT1Policy(PreTrainedPolicy):
     name = "rt1"
 
     def __init__(self, config: RT1Config, dataset_meta=None, backbone_weights: bool = True, **kwargs):
-        """``dataset_meta`` (from ``lerobot-train``) is described in the model card. ``backbone_weights=False``
-        builds without ``pretrained_backbone_weights``, as ``from_pretrained`` does."""
+        """``dataset_meta`` (from ``lerobot-train``): its fps and tasks are saved with the policy (in a copy of
+        ``config``). ``backbone_weights=False`` builds without ``pretrained_backbone_weights``, as
+        ``from_pretrained`` does."""
+        if dataset_meta is not None:  # saved with the checkpoint (a copy: the config passed in stays as it was)
+            tasks = dataset_meta.tasks  # LeRobot's: a DataFrame indexed by the task strings
+            tasks = tasks if callable(getattr(tasks, "index", None)) else tasks.index
+            config = dataclasses.replace(config, dataset_fps=float(dataset_meta.fps),
+                                         dataset_tasks=[str(task) for task in tasks])
         super().__init__(config)
         config.validate_features()
-        if dataset_meta is not None:  # saved with the checkpoint: the robot's fps and a default instruction
-            config.dataset_fps = float(dataset_meta.fps)
-            config.dataset_tasks = [str(task) for task in getattr(dataset_meta.tasks, "index", dataset_meta.tasks)]
         self.model = RT1(config, backbone_weights=backbone_weights)
         self.action_tokenizer = ActionTokenizer(
             config.action_dim, config.num_bins, config.discrete_actions, config.action_binning
         )
         self.register_buffer("valid_tokens", self.action_tokenizer.valid_logits_mask(), persistent=False)
         self._use_stride(config.history_stride)
-        self.dataset = _model_card().dataset_summary(dataset_meta)
 
     def _use_stride(self, stride: int) -> None:
         """Closed loop with ``stride`` control ticks from one history frame to the next."""
@@ -283,6 +301,10 @@ class RT1Policy(PreTrainedPolicy):
                 f"`{key}` must be (B, {EMBEDDING_DIM}) or (B, T, {EMBEDDING_DIM}), got {tuple(instruction.shape)}."
             )
         instruction = instruction[:, -1] if instruction.dim() == 3 else instruction
+        missing = batch.get(OBS_NO_INSTRUCTION)
+        if missing is not None and bool(missing.any()):
+            instruction = instruction.clone()
+            instruction[missing.to(instruction.device)] = self._default_instruction().to(instruction)
 
         state = None
         if self.config.use_state:
@@ -290,6 +312,22 @@ class RT1Policy(PreTrainedPolicy):
                 raise KeyError(f"`{OBS_STATE}` is missing from the batch (the policy was trained with use_state=True).")
             state = batch[OBS_STATE] if time_axis else batch[OBS_STATE].unsqueeze(1)
         return images, instruction, state
+
+    def _default_instruction(self) -> Tensor:
+        """The (512,) embedding given to observations without an instruction: ``config.instruction``, else the
+        one task of the training data; a policy trained on several tasks has none to choose (an error says how
+        to give one); one made without a dataset embeds the empty string."""
+        text = self.config.instruction
+        if text is None and len(self.config.dataset_tasks) > 1:
+            tasks = self.config.dataset_tasks
+            shown = ", ".join(repr(t) for t in tasks[:5]) + (f" and {len(tasks) - 5} more" if len(tasks) > 5 else "")
+            raise ValueError(
+                f"No instruction (the observation has no `task`): this RT-1 was trained on {len(tasks)} tasks "
+                f"({shown}). Give it one: --policy.instruction=\"...\" (lerobot-eval, lerobot-rollout) or "
+                "--task=\"...\" (lerobot-rollout, the robot client).")
+        if text is None:
+            text = self.config.dataset_tasks[0] if self.config.dataset_tasks else ""
+        return _embedded(text)
 
     def _window(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         keys = [*self.config.image_features, ACTION_TOKENS] + ([OBS_STATE] if self.config.use_state else [])
@@ -400,56 +438,46 @@ class RT1Policy(PreTrainedPolicy):
 
     # ---- saving and loading --------------------------------------------------------------------
 
-    def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
-        """LeRobot's files, plus the model card ``README.md``."""
-        super()._save_pretrained(save_directory, state_dict=state_dict)
-        _model_card().write_for_policy(self, Path(save_directory))
-
     def generate_model_card(self, dataset_repo_id: str, model_type: str, license: str | None, tags: list[str] | None,
                             cfg=None, dataset_meta=None):
-        """The card ``push_model_to_hub`` uploads: this plugin's, with the training run's dataset and steps."""
-        return _model_card().hub_card(self, dataset_repo_id, cfg, dataset_meta)
+        """LeRobot's card (``push_model_to_hub``) with RT-1's section: what differs from RT-1, the inputs."""
+        from lerobot_rt1.model_card import rt1_section
+
+        card = super().generate_model_card(dataset_repo_id, model_type, license, tags, cfg, dataset_meta)
+        card.text = f"{card.text.rstrip()}\n\n{rt1_section(self.config)}"
+        return card
 
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: RT1Config | None = None,
                         **kwargs) -> RT1Policy:
-        """LeRobot's loader, with three differences: every key must match (``strict``), never a half-loaded
-        policy; a ``config`` passed in (``lerobot-eval`` builds it from the env) must have the checkpoint's
-        cameras and action size; and the backbone's ImageNet weights are never downloaded, since the
-        checkpoint holds every weight."""
+        """LeRobot's loader, with four differences: a config saved by an earlier version loads
+        (``RT1Config.from_pretrained``); every key must match (``strict``), never a half-loaded policy; a
+        ``config`` passed in (``lerobot-eval`` builds it from the env) must have the checkpoint's action size;
+        and the backbone's ImageNet weights are never downloaded, since the checkpoint holds every weight."""
         hub = {k: kwargs[k] for k in ("force_download", "resume_download", "proxies", "token", "cache_dir",
                                       "local_files_only", "revision") if k in kwargs}
-        saved = PreTrainedConfig.from_pretrained(pretrained_name_or_path, **hub)
+        saved = RT1Config.from_pretrained(pretrained_name_or_path, **hub)  # (configs of earlier versions too)
         if config is None:
             config = saved
         else:
-            _check_same_features(config, saved, str(pretrained_name_or_path))
+            _check_same_action(config, saved, str(pretrained_name_or_path))
+        _say_if_saved_by_an_earlier_version(pretrained_name_or_path)
         kwargs.update(strict=True, backbone_weights=False)
         return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
 
     @classmethod
-    def _load_as_safetensor(cls, model: RT1Policy, model_file: str, map_location: str, strict: bool):
-        if not os.path.isfile(model_file):
-            raise FileNotFoundError(f"RT-1 weights file not found: {model_file}")
+    def _load_as_safetensor(cls, model: RT1Policy, model_file: str, map_location: str, strict: bool) -> RT1Policy:
+        """LeRobot's loader, its errors (a truncated file; keys or shapes that do not match the config) naming
+        the file."""
         try:
-            state_dict = load_file(model_file, device="cpu")
-        except (safetensors.SafetensorError, OSError, ValueError) as e:
-            raise ValueError(f"Could not read RT-1 weights from {model_file}: {e}") from e
-        expected = model.state_dict()
-        missing = sorted(set(expected) - set(state_dict))
-        unexpected = sorted(set(state_dict) - set(expected))
-        wrong_shape = [
-            f"{k}: file {tuple(state_dict[k].shape)} vs model {tuple(v.shape)}"
-            for k, v in expected.items()
-            if k in state_dict and state_dict[k].shape != v.shape
-        ]
-        if missing or unexpected or wrong_shape:
-            raise ValueError(
-                f"Weights in {model_file} do not match this RT-1 config: missing keys {missing[:5]}"
-                f"{'...' if len(missing) > 5 else ''}, unexpected keys {unexpected[:5]}"
-                f"{'...' if len(unexpected) > 5 else ''}, wrong shapes {wrong_shape[:5]}. Check that the "
-                "checkpoint's config.json (cameras, action dim, history) matches the weights."
-            )
-        model.load_state_dict(state_dict, strict=True)
-        logging.debug("Loaded %d RT-1 tensors from %s", len(state_dict), model_file)
-        return model
+            return super()._load_as_safetensor(model, model_file, map_location, strict)
+        except (safetensors.SafetensorError, RuntimeError, OSError) as e:
+            try:  # (torch names the first kind of mismatch it meets; the keys on both sides say all of it)
+                with safetensors.safe_open(model_file, framework="pt") as f:
+                    saved = set(f.keys())
+                expected = set(model.state_dict())
+                keys = f" Missing keys {sorted(expected - saved)[:5]}, unexpected keys {sorted(saved - expected)[:5]}."
+            except (safetensors.SafetensorError, OSError):
+                keys = ""
+            raise ValueError(f"Could not load RT-1 weights from {model_file} (does the checkpoint's config.json "
+                             f"match its weights?): {e}{keys}") from e

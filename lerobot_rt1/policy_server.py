@@ -1,10 +1,11 @@
 """RT-1 behind LeRobot's async inference: its gRPC policy server, accepting ``rt1``.
 
 LeRobot's ``lerobot.async_inference.policy_server`` serves only its own policy types and loads no
-plugins. This entry point loads the installed LeRobot plugins, adds ``rt1`` to the served types and starts
-the same server, with one addition for RT-1: when a robot client sends its policy, the policy's history
-is set for the server's ``--fps`` (``RT1Policy.set_control_rate``), so its frames lie as far apart in
-seconds as in training; a rate that cannot do that is refused before the first observation.
+plugins. This entry point loads the installed LeRobot plugins and starts the same server, serving ``rt1``
+too (LeRobot's list of served types is left as it is), with one addition for RT-1: when a robot client
+sends its policy, the policy's history is set for the server's ``--fps`` (``RT1Policy.set_control_rate``),
+so its frames lie as far apart in seconds as in training; a rate that cannot do that is refused before
+the first observation.
 
     python -m lerobot_rt1.policy_server --host=127.0.0.1 --port=8080 --fps=3
     python -m lerobot.async_inference.robot_client --policy_type=rt1 --pretrained_name_or_path=<checkpoint> \\
@@ -25,20 +26,72 @@ from pprint import pformat
 
 import draccus
 
+# What this server takes from LeRobot's, checked when it starts: (name, what it must be).
+_LEROBOT_NAMES = (
+    ("PolicyServer.SendPolicyInstructions", "reads SUPPORTED_POLICIES"),
+    ("PolicyServer._predict_action_chunk", "calls _time_action_chunk"),
+    ("PolicyServer._time_action_chunk", "takes (t_0, action_chunk, i_0)"),
+    ("TimedAction", "takes timestamp, timestep and action"),
+)
+
+
+def _check_lerobot(policy_server) -> None:
+    """Fail in one line, naming LeRobot's version, if its policy server no longer has what RT-1's builds on."""
+    import inspect
+
+    import lerobot
+
+    server = policy_server.PolicyServer
+
+    def names_used(function) -> tuple[str, ...]:
+        return getattr(getattr(function, "__code__", None), "co_names", ())
+
+    time_chunk = getattr(server, "_time_action_chunk", None)
+    found = {
+        "PolicyServer.SendPolicyInstructions": "SUPPORTED_POLICIES" in names_used(
+            getattr(server, "SendPolicyInstructions", None)),
+        "PolicyServer._predict_action_chunk": "_time_action_chunk" in names_used(
+            getattr(server, "_predict_action_chunk", None)),
+        "PolicyServer._time_action_chunk": callable(time_chunk)
+        and list(inspect.signature(time_chunk).parameters)[1:] == ["t_0", "action_chunk", "i_0"],
+        "TimedAction": hasattr(policy_server, "TimedAction")
+        and {"timestamp", "timestep", "action"} <= set(inspect.signature(policy_server.TimedAction).parameters),
+    }
+    missing = [f"{name} ({what})" for name, what in _LEROBOT_NAMES if not found[name]]
+    if missing:
+        raise RuntimeError(f"lerobot_rt1.policy_server needs LeRobot 0.6's policy server, but lerobot "
+                           f"{lerobot.__version__} has no {'; no '.join(missing)}.")
+
 
 def _server_class():
-    from lerobot.async_inference import constants, policy_server
+    """LeRobot's ``PolicyServer`` with ``rt1`` among the served types and RT-1's action numbering.
+
+    Two places lack a hook (upstream, a policy server that serves any registered policy type and a
+    setting to number a one-action chunk after the observed step would remove this class):
+    - the type check reads the module's ``SUPPORTED_POLICIES``: this class runs LeRobot's own
+      ``SendPolicyInstructions`` code against a copy of that list with ``rt1`` added (LeRobot's list
+      is left as it is);
+    - ``_time_action_chunk`` numbers RT-1's action one step later (see ``RT1PolicyServer``).
+    """
+    import types
+
+    from lerobot.async_inference import policy_server
 
     from lerobot_rt1.modeling_rt1 import RT1Policy
 
-    if "rt1" not in constants.SUPPORTED_POLICIES:  # the list the server checks (one object, shared)
-        constants.SUPPORTED_POLICIES.append("rt1")
+    _check_lerobot(policy_server)
+    lerobot_send = policy_server.PolicyServer.SendPolicyInstructions
+    served = [*policy_server.SUPPORTED_POLICIES, "rt1"]
+    send_with_rt1 = types.FunctionType(lerobot_send.__code__,
+                                       {**lerobot_send.__globals__, "SUPPORTED_POLICIES": served},
+                                       lerobot_send.__name__, lerobot_send.__defaults__, lerobot_send.__closure__)
 
     class RT1PolicyServer(policy_server.PolicyServer):
-        """LeRobot's policy server; an RT-1 it loads gets its history set for the server's fps."""
+        """LeRobot's policy server, also serving ``rt1``; an RT-1 it loads gets its history set for the
+        server's fps."""
 
         def SendPolicyInstructions(self, request, context):  # noqa: N802 (gRPC's name)
-            reply = super().SendPolicyInstructions(request, context)
+            reply = send_with_rt1(self, request, context)
             if isinstance(getattr(self, "policy", None), RT1Policy):
                 stride = self.policy.set_control_rate(self.config.fps)
                 self.policy.reset()

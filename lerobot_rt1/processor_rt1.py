@@ -1,7 +1,8 @@
 """RT-1's processor pipelines: what happens to a batch before and after the model.
 
-Pre:  rename -> add batch dim -> device -> normalize (actions to [-1, 1]) -> frames to float (B, [T,] 3, H, W)
-      in [0, 1] -> embed the instruction (USE of ``task``) -> bin the actions (writes ``action.tokens``).
+Pre:  rename -> the checkpoint's cameras and state size -> add batch dim -> device -> normalize (actions to
+      [-1, 1]) -> frames to float (B, [T,] 3, H, W) in [0, 1] -> embed the instruction (USE of ``task``) ->
+      bin the actions (writes ``action.tokens``).
 Post: un-bin (tokens -> normalized float actions) -> unnormalize -> CPU.
 """
 
@@ -15,25 +16,20 @@ import numpy as np
 import torch
 from lerobot.configs.types import FeatureType, PipelineFeatureType, PolicyFeature
 from lerobot.processor import (
-    AddBatchDimensionProcessorStep,
-    DeviceProcessorStep,
-    NormalizerProcessorStep,
     PolicyAction,
     PolicyActionProcessorStep,
     PolicyProcessorPipeline,
     ProcessorStep,
     ProcessorStepRegistry,
-    RenameObservationsProcessorStep,
-    UnnormalizerProcessorStep,
 )
-from lerobot.processor.factory import make_policy_processor_pipelines
+from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
 from lerobot.processor.pipeline import EnvTransition, TransitionKey
 from lerobot.utils.constants import ACTION, ACTION_TOKENS, OBS_STATE
 
 from lerobot_rt1.action_tokenizer import ActionTokenizer
 from lerobot_rt1.configuration_rt1 import RT1Config
 from lerobot_rt1.instruction_embedding import EMBEDDING_DIM, shared_embedder
-from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION
+from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION, OBS_NO_INSTRUCTION
 
 NUM_CLIPPED = "action.num_clipped"
 
@@ -63,10 +59,10 @@ class RT1InstructionEmbeddingStep(ProcessorStep):
     """Embeds the ``task`` strings with the Universal Sentence Encoder into ``observation.language.embedding``
     (B, 512).
 
-    A missing or empty ``task`` (an env without language, as PushT; ``lerobot-rollout`` without ``--task``)
-    takes the policy's one training task when it was trained on one (``trained_tasks``, from the dataset);
-    a policy trained on several tasks refuses it, naming them; a policy made without a dataset embeds the
-    empty string.
+    Observations without a ``task`` (an env without language, as PushT; ``lerobot-rollout`` without
+    ``--task``) are marked in ``observation.language.missing`` (B,) and get the policy's default instruction
+    there (``RT1Config.instruction``, or the one training task). ``trained_tasks`` is read from the files of
+    earlier versions and unused (the policy's config holds the tasks).
     """
 
     task_key: str = "task"
@@ -77,7 +73,7 @@ class RT1InstructionEmbeddingStep(ProcessorStep):
             texts = [""] * (batch_size or 1)
         elif isinstance(task, str):
             texts = [task] * (batch_size or 1)
-        elif isinstance(task, (list, tuple)):
+        elif isinstance(task, (list, tuple)) and all(isinstance(t, str) for t in task):
             texts = list(task)
         else:
             raise TypeError(
@@ -86,29 +82,22 @@ class RT1InstructionEmbeddingStep(ProcessorStep):
             )
         if batch_size is not None and len(texts) != batch_size:
             raise ValueError(f"`{self.task_key}` has {len(texts)} strings for a batch of {batch_size}.")
-        if any(not text for text in texts) and len(self.trained_tasks) == 1:
-            texts = [text or self.trained_tasks[0] for text in texts]
-        elif any(not text for text in texts) and self.trained_tasks:
-            shown = ", ".join(repr(t) for t in self.trained_tasks[:5])
-            more = f" and {len(self.trained_tasks) - 5} more" if len(self.trained_tasks) > 5 else ""
-            raise ValueError(
-                f"No instruction (`{self.task_key}` is empty): this RT-1 was trained on {len(self.trained_tasks)} "
-                f"tasks ({shown}{more}). Pass one: `--task=...` (lerobot-rollout, the robot client) or "
-                "`--dataset.single_task=...` (recording strategies)."
-            )
         return texts
 
     def __call__(self, transition: EnvTransition) -> EnvTransition:
         observation = dict(transition.get(TransitionKey.OBSERVATION) or {})
         complementary = transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
         texts = self._texts(complementary.get(self.task_key), _batch_size(observation))
-        observation[OBS_INSTRUCTION] = shared_embedder()(texts).to(_device(observation))
+        device = _device(observation)
+        observation[OBS_INSTRUCTION] = shared_embedder()(texts).to(device)
+        if not all(texts):
+            observation[OBS_NO_INSTRUCTION] = torch.tensor([not text for text in texts], device=device)
         new_transition = dict(transition)
         new_transition[TransitionKey.OBSERVATION] = observation
         return new_transition
 
     def get_config(self) -> dict[str, Any]:
-        return {"task_key": self.task_key, "trained_tasks": list(self.trained_tasks)}
+        return {"task_key": self.task_key}
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
@@ -301,7 +290,10 @@ def make_rt1_pre_post_processors(
 ]:
     """The RT-1 preprocessor (``policy_preprocessor``) and postprocessor (``policy_postprocessor``)."""
     stats = _with_identity_stats(dataset_stats, list(config.discrete_action_dims))
-    input_features = {k: v for k, v in config.input_features.items() if k != config.instruction_key}
+    # LeRobot's default steps; a precomputed instruction embedding (``instruction_key``) is not normalized
+    view = copy.copy(config)
+    view.input_features = {k: v for k, v in config.input_features.items() if k != config.instruction_key}
+    default = make_default_policy_processor_steps(view, stats)
     tokenizer_config = {
         "action_dim": config.action_dim,
         "num_bins": config.num_bins,
@@ -311,27 +303,18 @@ def make_rt1_pre_post_processors(
     }
     state = config.robot_state_feature
     input_steps: list[ProcessorStep] = [
-        RenameObservationsProcessorStep(rename_map={}),
+        default.rename_observations,
         RT1ObservationCheckStep(cameras=list(config.image_features), state_dim=state.shape[0] if state else None),
-        AddBatchDimensionProcessorStep(),
-        DeviceProcessorStep(device=config.device),
-        NormalizerProcessorStep(
-            features={**input_features, **config.output_features},
-            norm_map=config.normalization_mapping,
-            stats=stats,
-        ),
+        default.add_batch_dim,
+        default.to_device,
+        default.normalize,
         RT1ImageFormatStep(cameras=list(config.image_features)),
     ]
     if config.instruction_key is None:
-        input_steps.append(RT1InstructionEmbeddingStep(trained_tasks=list(config.dataset_tasks)))
+        input_steps.append(RT1InstructionEmbeddingStep())
     input_steps.append(RT1ActionTokenizerStep(**tokenizer_config))
-    output_steps: list[ProcessorStep] = [
-        RT1ActionDetokenizerStep(**tokenizer_config),
-        UnnormalizerProcessorStep(
-            features=config.output_features, norm_map=config.normalization_mapping, stats=stats
-        ),
-        DeviceProcessorStep(device="cpu"),
-    ]
+    output_steps: list[ProcessorStep] = [RT1ActionDetokenizerStep(**tokenizer_config), default.unnormalize,
+                                         default.to_cpu]
     return make_policy_processor_pipelines(input_steps, output_steps)
 
 

@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-FEED_FORWARD_TYPES = ("linear", "gelu", "swiglu")
+from lerobot_rt1.configuration_rt1 import FEED_FORWARD_TYPES
 
 
 def rt1_attention_mask(num_frames: int, tokens_per_frame: int, action_dim: int, autoregressive: bool) -> Tensor:

@@ -42,15 +42,10 @@ class EpisodeRun:
     instruction: str
 
 
-def check_compatible(policy: RT1Policy, features: dict, source: str) -> None:
-    """The dataset must hold every camera, the state (when used) and the action size the policy was trained on."""
+def check_action(policy: RT1Policy, features: dict, source: str) -> None:
+    """The dataset's action must have the policy's size (its actions are drawn beside the policy's; cameras and
+    state are checked by the preprocessor, as for any observation)."""
     config = policy.config
-    missing = [k for k in config.image_features if k not in features]
-    if missing:
-        cameras = sorted(k for k, v in features.items() if v.get("dtype") in ("image", "video"))
-        raise ValueError(f"The checkpoint's cameras {missing} are not in {source} (its cameras: {cameras}).")
-    if config.use_state and "observation.state" not in features:
-        raise ValueError(f"The checkpoint uses `observation.state`, which {source} does not have.")
     action = features.get("action", {}).get("shape")
     if action is None or tuple(action) != (config.action_dim,):
         raise ValueError(f"The checkpoint predicts a {config.action_dim}-d action; {source} has `action` of shape "
@@ -239,7 +234,7 @@ def visualize(checkpoint: Path, dataset_root: Path, out: Path, episode: int = 0,
     if policy.config.autoregressive:
         raise NotImplementedError("visualize: the autoregressive ablation has no single-pass logits to show.")
     meta = LeRobotDatasetMetadata(f"local/{dataset_root.name}", root=dataset_root)
-    check_compatible(policy, meta.features, f"the dataset {dataset_root}")
+    check_action(policy, meta.features, f"the dataset {dataset_root}")
     if not 0 <= episode < meta.total_episodes:
         raise ValueError(f"--episode {episode} is out of range: {dataset_root} has {meta.total_episodes} episodes.")
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint),

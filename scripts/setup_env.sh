@@ -39,8 +39,6 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$(sha256sum pyproject.toml)" ]; then
   .venv/bin/python -m pip install "${pip_flags[@]}" --upgrade pip
   echo "Installing lerobot_policy_rt1 and its dependencies into .venv (first run downloads torch, a few minutes)"
   .venv/bin/python -m pip install "${pip_flags[@]}" -e ".[test]"
-  # the simulated SO-100 the deployment tests drive, a LeRobot robot plugin (tests/robot_plugin)
-  .venv/bin/python -m pip install "${pip_flags[@]}" --no-deps -e tests/robot_plugin
   sha256sum pyproject.toml > "$stamp"
 fi
 .venv/bin/python -c "import lerobot, torch, lerobot_rt1; print(f'lerobot {lerobot.__version__}, torch {torch.__version__}: ready')"

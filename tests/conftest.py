@@ -5,10 +5,11 @@ from pathlib import Path
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # before anything imports huggingface_hub
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(1, str(Path(__file__).parents[1] / "examples"))  # the scripts' launcher and real-time guard
+sys.path.insert(2, str(Path(__file__).parent / "robot_plugin"))  # the simulated SO-100, installed or not
 
 import pytest  # noqa: E402
-
-from lerobot_rt1.scheduling import current_scheduling  # noqa: E402
+from scheduling import current_scheduling  # noqa: E402
 
 AT_START = current_scheduling()
 

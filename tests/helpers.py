@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 from lerobot.configs.types import FeatureType, PolicyFeature
+from scheduling import lerobot_command, preserve_scheduling
 
 from lerobot_rt1 import RT1Config
-from lerobot_rt1.scheduling import lerobot_command, preserve_scheduling
 
 TASKS = ("push the block to the left", "push the block to the right")
 

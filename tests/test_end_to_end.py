@@ -3,6 +3,7 @@
 import json
 import re
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -251,6 +252,26 @@ def test_pusht_record_train_eval_batched(tmp_path):
     assert (actions[1:] != actions[:-1]).any(), "no env's action changed while it moved"
 
 
+def test_multi_task_policy_in_an_env_without_language(tmp_path):
+    """PushT gives no instruction: through the real lerobot-eval, a policy trained on two tasks names the
+    route that works there (``--policy.instruction``), and runs with it."""
+    from scheduling import lerobot_command
+
+    make_dataset(tmp_path / "ds", cameras=("observation.image",), image_hw=(96, 96), action_dim=2, state_dim=2,
+                 n_episodes=2, episode_length=4)
+    lerobot_cli("lerobot-train", *train_args(tmp_path / "ds", tmp_path / "run", steps=1, batch_size=2))
+    args = ["lerobot-eval", f"--policy.path={tmp_path / 'run/checkpoints/000001/pretrained_model'}",
+            "--policy.device=cpu", "--env.type=pusht", "--env.episode_length=2", "--eval.n_episodes=1",
+            "--eval.batch_size=1", "--eval.use_async_envs=false"]
+    with pytest.raises(subprocess.CalledProcessError) as error:
+        lerobot_command(*args, f"--output_dir={tmp_path / 'refused'}", timeout=600)
+    assert re.search(r"trained on 2 tasks \('push the block to the left', 'push the block to the right'\)\. "
+                     r'Give it one: --policy.instruction="\.\.\." \(lerobot-eval', error.value.output), (
+        error.value.output[-3000:])
+    lerobot_cli(*args, f"--policy.instruction={TASKS[0]}", f"--output_dir={tmp_path / 'eval'}")
+    assert eval_info(tmp_path / "eval")["overall"]["n_episodes"] == 1
+
+
 def test_aloha_eval_batched(tmp_path):
     make_dataset(tmp_path / "aloha", cameras=("observation.images.top",), image_hw=(480, 640), action_dim=14,
                  state_dim=14, n_episodes=2, episode_length=6)
@@ -278,8 +299,7 @@ def test_ddp_two_processes(tmp_path):
     import subprocess
 
     import psutil  # an Accelerate dependency
-
-    from lerobot_rt1 import scheduling
+    import scheduling
 
     # its own dataset: the module's `trained` run would be rebuilt for this serial test alone
     make_dataset(tmp_path / "ds", n_episodes=3, episode_length=8)

@@ -5,8 +5,7 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from lerobot_rt1.scheduling import lerobot_command
+from scheduling import lerobot_command
 
 pytestmark = pytest.mark.slow
 EXAMPLES = Path(__file__).parents[1] / "examples"

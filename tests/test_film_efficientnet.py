@@ -1,8 +1,4 @@
 
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 import torch
@@ -156,13 +152,10 @@ def test_encoder_gradients_with_and_without_depthwise_tap_grad(amp):
         assert ((grad - grads[1][name]).abs().max() / scale) < (0.05 if amp else 1e-3), name
 
 
-def test_depthwise_tap_grad_is_automatic_and_can_be_turned_off():
-    # on by default for every stride-1 depthwise conv; LEROBOT_RT1_DEPTHWISE_TAP_GRAD=0 leaves them to oneDNN
+def test_depthwise_tap_grad_is_automatic_and_can_be_turned_off(monkeypatch):
+    # on by default for every stride-1 depthwise conv; LEROBOT_RT1_DEPTHWISE_TAP_GRAD=0 when a policy is
+    # built leaves them to oneDNN (read then, not when the package is imported)
     tapped = [m for m in RT1Policy(tiny_config()).modules() if isinstance(m, RT1Conv2d) and m.cpu_tap_grad]
     assert tapped and all(m.groups == m.in_channels and m.stride == (1, 1) for m in tapped)
-    code = ("from helpers import tiny_config; from lerobot_rt1 import RT1Policy; "
-            "from lerobot_rt1.film_efficientnet import RT1Conv2d; "
-            "print(sum(isinstance(m, RT1Conv2d) and m.cpu_tap_grad for m in RT1Policy(tiny_config()).modules()))")
-    env = {**os.environ, "LEROBOT_RT1_DEPTHWISE_TAP_GRAD": "0", "PYTHONPATH": str(Path(__file__).parent)}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
-    assert out.strip().splitlines()[-1] == "0"
+    monkeypatch.setenv("LEROBOT_RT1_DEPTHWISE_TAP_GRAD", "0")
+    assert not any(isinstance(m, RT1Conv2d) and m.cpu_tap_grad for m in RT1Policy(tiny_config()).modules())

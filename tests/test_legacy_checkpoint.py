@@ -1,7 +1,10 @@
-"""A checkpoint written by an earlier version (commit 6f84f8e, whose config had CPU settings as fields)
-loads with today's code, acts exactly as that code did, and its run resumes with ``lerobot-train``."""
+"""A checkpoint written by an earlier version (commit 6f84f8e, whose config had CPU settings as fields and
+whose preprocessor had no frame formatting or observation check) loads with ``RT1Policy.from_pretrained``
+and acts exactly as that code did; after ``python -m lerobot_rt1.upgrade_checkpoint`` it takes and refuses
+what a new checkpoint does, and its run resumes with ``lerobot-train``."""
 
 import json
+import logging
 import re
 import sys
 from pathlib import Path
@@ -42,8 +45,50 @@ def test_legacy_checkpoint_acts_identically(legacy_run):
     assert config.compile_model is False and not hasattr(config, "cpu_keep_freed_memory")
 
 
+def test_from_pretrained_names_the_upgrade(legacy_run, caplog):
+    from lerobot_rt1 import RT1Policy
+
+    checkpoint = legacy_run / "run/checkpoints/000002/pretrained_model"
+    with caplog.at_level(logging.WARNING):
+        RT1Policy.from_pretrained(checkpoint)
+    assert f"python -m lerobot_rt1.upgrade_checkpoint {checkpoint}" in caplog.text
+
+
+def test_upgraded_legacy_checkpoint_takes_and_refuses_what_a_new_one_does(legacy_run):
+    import torch
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_rt1 import RT1Policy
+    from lerobot_rt1.upgrade_checkpoint import needs_upgrade, upgrade
+
+    checkpoint = legacy_run / "run/checkpoints/000002/pretrained_model"
+    before = act(checkpoint)
+    assert needs_upgrade(checkpoint)
+    assert sorted(upgrade(checkpoint)) == ["config.json", "policy_preprocessor.json", "train_config.json"]
+    assert not needs_upgrade(checkpoint) and upgrade(checkpoint) == []
+    assert act(checkpoint) == before  # the same actions as before the upgrade
+    policy = RT1Policy.from_pretrained(checkpoint).eval()
+    pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
+    frame = torch.rand(48, 64, 3)
+    as_float = {"observation.images.cam": frame.permute(2, 0, 1), "observation.state": torch.zeros(2), "task": "x"}
+    as_uint8 = {**as_float, "observation.images.cam": (frame * 255).round().to(torch.uint8)}  # channel-last too
+    as_float["observation.images.cam"] = (frame * 255).round().permute(2, 0, 1) / 255
+    logits = []
+    for observation in (as_float, as_uint8):
+        policy.reset()
+        logits.append(policy.step_logits(pre(observation)))
+    torch.testing.assert_close(logits[0], logits[1], atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match=r"`observation.state` has 3 values; the policy was trained with 2"):
+        pre({**as_float, "observation.state": torch.zeros(3)})
+    with pytest.raises(KeyError, match=r"trained with cameras \['observation.images.cam'\]"):
+        pre({"observation.images.other": frame, "observation.state": torch.zeros(2), "task": "x"})
+
+
 @pytest.mark.slow
 def test_legacy_run_resumes_with_lerobot_train(legacy_run):
+    from lerobot_rt1.upgrade_checkpoint import upgrade
+
+    upgrade(legacy_run / "run/checkpoints/000002/pretrained_model")  # LeRobot's loaders read today's fields
     make_dataset(legacy_run / "ds", n_episodes=3, episode_length=8)  # the run's dataset, made again
     train_config = legacy_run / "run/checkpoints/000002/pretrained_model/train_config.json"
     cfg = json.loads(train_config.read_text())
@@ -61,11 +106,12 @@ def test_policy_fields_stay_command_line_options(legacy_run, tmp_path):
     # upgrading saved configs must not turn the policy into one opaque value for draccus: --policy.<field>
     # still parses, for a new run and over a saved checkpoint (lerobot-eval --policy.path=... --policy.x=...)
     import draccus
-    from lerobot.configs.policies import PreTrainedConfig
     from lerobot.configs.train import TrainPipelineConfig
 
+    from lerobot_rt1 import RT1Config
+
     checkpoint = legacy_run / "run/checkpoints/000002/pretrained_model"
-    config = PreTrainedConfig.from_pretrained(checkpoint, cli_overrides=["--use_amp=true", "--dropout=0.0"])
+    config = RT1Config.from_pretrained(checkpoint, cli_overrides=["--use_amp=true", "--dropout=0.0"])
     assert (config.use_amp, config.dropout, config.compile_model) == (True, 0.0, False)
     train = draccus.parse(TrainPipelineConfig, args=["--policy.type=rt1", "--policy.use_amp=true",
                                                      "--policy.num_layers=3", "--dataset.repo_id=x/y"])

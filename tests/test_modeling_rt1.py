@@ -180,3 +180,39 @@ def test_mixed_precision_forward_backward_and_inference(dtype):
     with torch.inference_mode(), torch.autocast("cpu", dtype=dtype):
         tokens = policy.select_action({CAM: torch.rand(2, 3, 48, 64), OBS_INSTRUCTION: torch.randn(2, 512)})
     assert tokens.shape == (2, 3) and tokens.dtype == torch.long
+
+
+def test_observations_without_an_instruction_get_the_default_one():
+    # the preprocessor marks observations without a `task`; the policy gives them `instruction`, else its one
+    # training task, else (several tasks) refuses naming the routes; made without a dataset: the empty string
+    from types import SimpleNamespace
+
+    from lerobot_rt1.instruction_embedding import shared_embedder
+    from lerobot_rt1.modeling_rt1 import OBS_NO_INSTRUCTION
+
+    config = tiny_config(n_obs_steps=2)
+    meta = SimpleNamespace(fps=15, tasks=["open the drawer"])
+    policy = trained_like(RT1Policy(config, dataset_meta=meta))
+    assert policy.config.dataset_tasks == ["open the drawer"] and policy.config.dataset_fps == 15.0
+    assert config.dataset_tasks == [] and config.dataset_fps is None  # the config passed in is left as it was
+    frame = torch.rand(2, 3, 48, 64)
+
+    def step(policy, texts, missing=None):
+        batch = {CAM: frame, OBS_INSTRUCTION: shared_embedder()(texts)}
+        if missing is not None:
+            batch[OBS_NO_INSTRUCTION] = torch.tensor(missing)
+        policy.reset()
+        return policy.step_logits(batch)
+
+    torch.testing.assert_close(step(policy, ["open the drawer", ""], [False, True]),
+                               step(policy, ["open the drawer", "open the drawer"]))
+    policy.config.instruction = "close the drawer"
+    torch.testing.assert_close(step(policy, ["", ""], [True, True]), step(policy, ["close the drawer"] * 2))
+    assert not torch.allclose(step(policy, ["close the drawer"] * 2), step(policy, ["open the drawer"] * 2))
+    several = trained_like(RT1Policy(tiny_config(n_obs_steps=2), dataset_meta=SimpleNamespace(fps=3, tasks=["a", "b"])))
+    with pytest.raises(ValueError, match=r"trained on 2 tasks \('a', 'b'\)\. Give it one: --policy.instruction="):
+        step(several, ["", "b"], [True, False])
+    several.config.instruction = "a"
+    torch.testing.assert_close(step(several, ["", "b"], [True, False]), step(several, ["a", "b"]))
+    fresh = RT1Policy(tiny_config(n_obs_steps=2)).eval()
+    torch.testing.assert_close(step(fresh, ["", ""], [True, True]), step(fresh, ["", ""]))

@@ -11,7 +11,7 @@ import pytest
 import torch
 from helpers import tiny_config
 
-from lerobot_rt1 import RT1Config, RT1Policy, configuration_rt1, modeling_rt1
+from lerobot_rt1 import RT1Config, RT1Policy, configuration_rt1
 from lerobot_rt1.film_efficientnet import FiLMEfficientNet, RT1Conv2d
 from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION
 
@@ -31,6 +31,26 @@ def bf16_cpu(monkeypatch):
 
     yield set_fast
     configuration_rt1._say_amp_falls_back_to_float32.cache_clear()
+
+
+@pytest.mark.parametrize("machine, avx512_bf16, amx, mkldnn_bf16, fast", [
+    ("x86_64", False, False, True, False),  # AVX2 only (oneDNN emulates bfloat16 there, so it says True)
+    ("x86_64", True, False, False, True),  # AVX-512 BF16
+    ("AMD64", False, True, False, True),  # AMX
+    ("aarch64", False, False, True, True),  # Arm with BF16
+    ("arm64", False, False, False, False),  # Arm without
+])
+def test_cpu_bfloat16_detector_reads_torchs_capability_checks(monkeypatch, machine, avx512_bf16, amx, mkldnn_bf16,
+                                                              fast):
+    monkeypatch.setattr(configuration_rt1.platform, "machine", lambda: machine)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: mkldnn_bf16)
+    configuration_rt1.cpu_has_fast_bfloat16.cache_clear()
+    try:
+        assert configuration_rt1.cpu_has_fast_bfloat16() is fast
+    finally:
+        configuration_rt1.cpu_has_fast_bfloat16.cache_clear()  # (the real answer again for the other tests)
 
 
 def test_dtype_follows_use_amp_and_is_not_a_field(tmp_path, bf16_cpu):
@@ -86,7 +106,7 @@ def _compile_counters() -> tuple[int, int]:
 
 
 def test_compiled_policy_trains_and_acts_without_recompiling(monkeypatch):
-    monkeypatch.setattr(modeling_rt1, "COMPILE_BACKEND", "aot_eager")  # traces only: quick
+    monkeypatch.setenv("LEROBOT_RT1_COMPILE_BACKEND", "aot_eager")  # read when the model is built; traces only
     torch._dynamo.reset()
     config = tiny_config(image_shape=(3, *HW), compile_model=True)
     step, policy = bench._train_setup(config, 2, "cpu", HW)

@@ -204,7 +204,7 @@ def test_missing_unexpected_and_misshaped_weights_are_named(checkpoint, tmp_path
         RT1Policy.from_pretrained(path)
     message = str(error.value)
     assert "model.transformer.head.weight" in message and "model.extra.weight" in message
-    assert "model.token_learner.norm.weight: file (7,)" in message
+    assert "size mismatch for model.token_learner.norm.weight" in message and str(path) in message
 
 
 def test_env_action_dim_mismatch_fails_before_the_first_step(checkpoint):

@@ -10,9 +10,8 @@ import time
 from pathlib import Path
 
 import pytest
+import scheduling
 from helpers import make_dataset, train_args
-
-from lerobot_rt1 import scheduling
 
 EXAMPLES = Path(__file__).parents[1] / "examples"
 

@@ -53,38 +53,42 @@ def test_visualize_names_a_mismatch(checkpoint_and_dataset, tmp_path):
     two_cams = save_checkpoint(tmp_path / "c2", tiny_config(cameras=("observation.images.left",
                                                                      "observation.images.right"),
                                                             image_shape=(3, 48, 64)), two)
-    with pytest.raises(ValueError, match="observation.images.left"):
+    with pytest.raises(KeyError, match=r"trained with cameras \['observation.images.left', 'observation.images.right'\]"
+                       r"; the observation has \['observation.images.cam'\]"):  # the preprocessor's check
         visualize(two_cams, dataset_root, tmp_path / "out", progress=False)
     with pytest.raises(ValueError, match="out of range"):
         visualize(two_cams, two.root, tmp_path / "out", episode=5, progress=False)
 
 
-def test_every_checkpoint_carries_a_model_card(checkpoint_and_dataset, tmp_path):
-    checkpoint, _ = checkpoint_and_dataset
-    card = (checkpoint / "README.md").read_text()
-    assert "arXiv:2212.06817" in card and "Brohan" in card
-    assert "library_name: lerobot" in card and "- local/rt1_test" in card
-    assert "2 episodes, 14 frames" in card and "steps: 7" in card  # dataset and step of the checkpoint folder
-    assert "| `vision_backbone` | efficientnet_b0 | efficientnet_b3 |" in card
-    assert "RT1Policy.from_pretrained" in card and "pip install lerobot_policy_rt1" in card
-    assert "License" in card
+def test_model_card_command_writes_the_card(checkpoint_and_dataset, tmp_path):
+    import shutil
+
+    checkpoint = shutil.copytree(checkpoint_and_dataset[0], tmp_path / "pretrained_model")
+    (checkpoint / "train_config.json").write_text(json.dumps({"dataset": {"repo_id": "local/rt1_test"}}))
     eval_info = tmp_path / "eval_info.json"
     eval_info.write_text(json.dumps({"overall": {"pc_success": 80.0, "n_episodes": 10, "avg_sum_reward": 3.5}}))
     write_model_card(checkpoint, eval_info, env="pusht")
     card = (checkpoint / "README.md").read_text()
+    assert card.startswith("---\nlicense: apache-2.0\nlibrary_name: lerobot") and "- local/rt1_test" in card
+    assert "arXiv:2212.06817" in card and "Brohan" in card and "pip install lerobot_policy_rt1" in card
+    assert "| `vision_backbone` | efficientnet_b0 | efficientnet_b3 |" in card
     assert "`lerobot-eval` in `pusht`: success 80.0% over 10 episodes" in card
     reloaded = RT1Policy.from_pretrained(checkpoint)  # the card does not get in the way of loading
     assert differences_from_rt1(reloaded.config) == differences_from_rt1(tiny_config(image_shape=(3, 48, 64)))
 
 
-def test_push_to_hub_card_is_this_plugins(checkpoint_and_dataset):
+def test_push_to_hub_card_is_lerobots_with_rt1s_section(checkpoint_and_dataset, monkeypatch):
     from types import SimpleNamespace
 
+    from huggingface_hub import ModelCard
+
+    monkeypatch.setattr(ModelCard, "validate", lambda self, *a, **k: None)  # (asks the Hub; offline here)
     checkpoint, _ = checkpoint_and_dataset
     policy = RT1Policy.from_pretrained(checkpoint)
-    card = policy.generate_model_card("you/data", "rt1", None, None, cfg=SimpleNamespace(steps=5, batch_size=2, seed=1))
-    text = str(card)
-    assert "arXiv:2212.06817" in text and "- you/data" in text and "steps: 5" in text and "batch size: 2" in text
+    cfg = SimpleNamespace(steps=5, batch_size=2, seed=1, optimizer=None)
+    text = str(policy.generate_model_card("you/data", "rt1", None, None, cfg=cfg))
+    assert "datasets: you/data" in text and "library_name: lerobot" in text  # LeRobot's card data
+    assert "## RT-1" in text and "arXiv:2212.06817" in text and "| `vision_backbone` | efficientnet_b0 |" in text
 
 
 def test_step_logits_argmax_is_select_action(checkpoint_and_dataset):
@@ -107,7 +111,7 @@ def test_step_logits_argmax_is_select_action(checkpoint_and_dataset):
 def test_command_lines_meet_bad_arguments_with_one_line(checkpoint_and_dataset, tmp_path, monkeypatch, capsys):
     import sys
 
-    from lerobot_rt1 import model_card
+    from lerobot_rt1 import model_card, upgrade_checkpoint
     from lerobot_rt1 import visualize as visualize_module
 
     checkpoint, dataset = checkpoint_and_dataset
@@ -120,6 +124,8 @@ def test_command_lines_meet_bad_arguments_with_one_line(checkpoint_and_dataset, 
                             str(tmp_path / "o"), "--episode", "9"], "--episode 9 is out of range"),
         (model_card, ["--checkpoint", "/nonexistent"], "No config.json in /nonexistent"),
         (model_card, ["--checkpoint", str(checkpoint), "--eval-info", str(tmp_path / "none.json")], "no such file"),
+        (upgrade_checkpoint, ["/nonexistent"], "No config.json in /nonexistent"),
+        (upgrade_checkpoint, [str(dataset)], f"No config.json in {dataset}"),
     ]
     for module, args, message in cases:
         monkeypatch.setattr(sys, "argv", [module.__name__, *args])
@@ -127,5 +133,4 @@ def test_command_lines_meet_bad_arguments_with_one_line(checkpoint_and_dataset, 
         with pytest.raises(SystemExit) as exit_:
             module.main()
         err = capsys.readouterr().err
-        last = err.strip().splitlines()[-1]
-        assert exit_.value.code == 2 and "error: " in last and message in last and "Traceback" not in err, err
+        assert exit_.value.code == 2 and err.count("\n") == 1 and ": error: " in err and message in err, err

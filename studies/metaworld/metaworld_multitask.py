@@ -42,10 +42,25 @@ sys.path.insert(0, str(EXAMPLES))  # the quickstart's recorder, evaluation wrapp
 from lerobot_outputs import cli, first_and_last_frames, losses  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
+ERROR = f"{Path(__file__).name}: error: "  # a command-line error is this one line
+
+def _mt50() -> list[str]:
+    """MetaWorld's fifty tasks, grouped by difficulty as LeRobot's ``metaworld_config.json`` groups them."""
+    from lerobot.envs.metaworld import DIFFICULTY_TO_TASKS
+
+    return [task for group in DIFFICULTY_TO_TASKS.values() for task in group]
+
+
 TASK_SETS = {
     "mt3": ["reach-v3", "button-press-topdown-v3", "drawer-close-v3"],
     "mt10": ["reach-v3", "push-v3", "pick-place-v3", "door-open-v3", "drawer-open-v3", "drawer-close-v3",
              "button-press-topdown-v3", "peg-insert-side-v3", "window-open-v3", "window-close-v3"],
+    "mt50": _mt50(),
+}
+RENDERS = {  # --render: how MuJoCo draws every frame, in recording and evaluation alike
+    "lerobot": [],  # LeRobot's MetaworldEnv as it is: shadows, reflections, 4x multisampling
+    "no-shadows": ["--no-shadows"],  # without shadows and reflections (the quickstart's)
+    "flat": ["--no-shadows", "--no-multisampling"],  # and without anti-aliasing
 }
 EVAL_SEED = 10_000  # evaluation seeds start here; demonstrations use 1000 * task index + attempt
 
@@ -174,10 +189,11 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
 
 
 def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: int, size: int | None,
-             setting: list[str], run: bool = True, crop: list[int] | None = None) -> dict | None:
+             setting: list[str], run: bool = True, crop: list[int] | None = None,
+             render: str = "lerobot") -> dict | None:
     """Success of ``checkpoint`` in ``task`` over ``episodes`` episodes (seeds EVAL_SEED, EVAL_SEED + 1, ...),
     the policy fed frames resized to ``size`` (None: MetaWorld's 480x480, as plain ``lerobot-eval``) from
-    the window ``crop`` of the frame (None: all of it).
+    the window ``crop`` of the frame (None: all of it), rendered as ``render`` (``RENDERS``).
 
     ``metaworld_eval.py`` (LeRobot's evaluation loop), one env at a time (``--eval.batch_size=1``): a
     vectorised batch steps every env until the slowest episode ends, while one at a time each episode
@@ -204,7 +220,7 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: i
             resize = [] if size is None else [f"--observation-size={size}"]
             if crop:
                 resize.append("--observation-crop=" + ",".join(map(str, crop)))
-            cli("python", str(EXAMPLES / "metaworld_eval.py"), *resize,
+            cli("python", str(EXAMPLES / "metaworld_eval.py"), *resize, *RENDERS[render],
                 f"--max-episode-steps={max_steps}", f"--policy.path={checkpoint}", "--policy.device=cpu", *setting,
                 "--env.type=metaworld", f"--env.task={task}", f"--eval.n_episodes={episodes - len(successes)}",
                 "--eval.batch_size=1", f"--seed={first}", f"--output_dir={part}", log=part.parent / f"{part.name}.log")
@@ -212,8 +228,9 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: i
         info = json.loads(info_file.read_text())
         done = [bool(s) for task_info in info["per_task"] for s in task_info["metrics"]["successes"]]
         if len(successes) + len(done) > episodes:
-            raise SystemExit(f"{part} holds {len(done)} episodes from seed {first}, more than the {episodes} asked "
-                             f"for in all: ask for {len(successes) + len(done)} or choose another --out")
+            raise SystemExit(f"{ERROR}{part} holds {len(done)} episodes from seed {first}, more than the "
+                             f"{episodes} asked for in all: ask for {len(successes) + len(done)} or choose another "
+                             "--out")
         successes += done
         wall_s += json.loads((part / "wall_s.json").read_text())["wall_s"]
         first = EVAL_SEED + len(successes)
@@ -223,8 +240,15 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: i
             "max_steps": max_steps, "wall_s": round(wall_s, 1), "train_step": step}
 
 
+def recorded_render(recording: dict) -> str:
+    """The ``--render`` a recording summary was made with."""
+    if recording.get("shadows", True):
+        return "lerobot"
+    return "no-shadows" if recording.get("multisampling", True) else "flat"
+
+
 def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int], max_steps: int, size: int,
-                out: Path, run: bool = True, crop: list[int] | None = None) -> dict | None:
+                out: Path, run: bool = True, crop: list[int] | None = None, render: str = "lerobot") -> dict | None:
     """RT-1 in ``task``'s env told ``instruction``, one episode per seed, at most ``max_steps`` steps each.
 
     LeRobot's env (with the frames and cap of ``metaworld_eval.py``), processors and policy; kept in
@@ -250,7 +274,7 @@ def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int],
 
     policy = RT1Policy.from_pretrained(checkpoint)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
-    patch_metaworld_env(max_steps, size, crop)
+    patch_metaworld_env(max_steps, size, crop, shadows=render == "lerobot", multisampling=render != "flat")
     try:
         solved_in, errors, start = [], [], time.time()
         env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
@@ -482,6 +506,9 @@ def main() -> None:
     parser.add_argument("--record-max-steps", type=int, default=250,
                         help="expert episodes not solved within this many steps are skipped (and counted)")
     parser.add_argument("--size", type=int, default=96, help="stored frame size (= RT-1 image_size)")
+    parser.add_argument("--render", choices=list(RENDERS), default="lerobot",
+                        help="how MuJoCo draws the frames of the recording and of every evaluation: LeRobot's scene, "
+                             "without shadows and reflections, or also without anti-aliasing (flat)")
     parser.add_argument("--crop", nargs=4, type=int, metavar=("TOP", "LEFT", "HEIGHT", "WIDTH"),
                         help="window of the 480x480 frame resized to --size, in recording and evaluation "
                              "(default: the whole frame)")
@@ -520,14 +547,14 @@ def main() -> None:
     tasks = [t for name in args.tasks for t in TASK_SETS.get(name, [name])]
     unknown = sorted(set(tasks) - set(TASK_DESCRIPTIONS))
     if unknown:
-        raise SystemExit(f"unknown MetaWorld task(s) {unknown}; known: {sorted(TASK_DESCRIPTIONS)}, "
+        raise SystemExit(f"{ERROR}unknown MetaWorld task(s) {unknown}; known: {sorted(TASK_DESCRIPTIONS)}, "
                          f"or a set: {list(TASK_SETS)}")
     if args.act_check and args.act_check not in tasks:
-        raise SystemExit(f"--act-check {args.act_check} is not one of the tasks {tasks}")
+        raise SystemExit(f"{ERROR}--act-check {args.act_check} is not one of the tasks {tasks}")
     if args.scaling_only:
         previous = args.results / "results.json"
         if not previous.exists():
-            raise SystemExit(f"--scaling-only adds to {previous}, which does not exist: run the study first "
+            raise SystemExit(f"{ERROR}--scaling-only adds to {previous}, which does not exist: run the study first "
                              "or point --results at its results")
         args.out.mkdir(parents=True, exist_ok=True)
         scaling(args, json.loads(previous.read_text()))
@@ -535,20 +562,21 @@ def main() -> None:
     try:
         counts = episode_counts(tasks, args.episodes, args.task_episodes)
     except ValueError as error:
-        raise SystemExit(f"--task-episodes: {error}") from None
+        raise SystemExit(f"{ERROR}--task-episodes: {error}") from None
     args.out.mkdir(parents=True, exist_ok=True)
     dataset = args.out / "dataset"
     if not (dataset / "recording_summary.json").exists():
         if dataset.exists():  # a recording that stopped: `record` continues from its last snapshot, if any
             shutil.rmtree(dataset)
         record(dataset, tasks, counts, args.size, max_steps=args.record_max_steps, seed=0, crop=args.crop,
-               extend=args.extend_recording)
+               extend=args.extend_recording, shadows=args.render == "lerobot", multisampling=args.render != "flat")
     recording = json.loads((dataset / "recording_summary.json").read_text())
     held = {t: v["episodes"] for t, v in recording["tasks"].items()}
-    if (list(held.items()), recording["size"], recording.get("crop")) != (list(counts.items()), args.size, args.crop):
-        raise SystemExit(f"{dataset} holds {held} demonstrations at {recording['size']} px, crop "
-                         f"{recording.get('crop')}, not {counts} at {args.size} px, crop {args.crop}: "
-                         "choose another --out")
+    if (list(held.items()), recording["size"], recording.get("crop"), recorded_render(recording)) != (
+            list(counts.items()), args.size, args.crop, args.render):
+        raise SystemExit(f"{ERROR}{dataset} holds {held} demonstrations at {recording['size']} px, crop "
+                         f"{recording.get('crop')}, render {recorded_render(recording)}, not {counts} at {args.size} "
+                         f"px, crop {args.crop}, render {args.render}: choose another --out")
     results = {"tasks": tasks, "instructions": {t: TASK_DESCRIPTIONS[t] for t in tasks}, "steps": args.steps,
                "batch_size": args.batch_size, "seed": args.seed, "size": args.size, "crop": args.crop,
                "eval": {"episodes": args.eval_episodes, "max_steps": args.eval_max_steps, "first_seed": EVAL_SEED},
@@ -587,7 +615,8 @@ def main() -> None:
             for task in tasks:
                 run = args.out / "eval" / f"{name}_{setting}_{args.steps}" / task
                 result = evaluate(checkpoint(name), task, run, args.eval_episodes, args.eval_max_steps,
-                                  args.size, overrides, run=name in args.policies, crop=args.crop)
+                                  args.size, overrides, run=name in args.policies, crop=args.crop,
+                                  render=args.render)
                 if result is None:
                     continue
                 evals[task] = result
@@ -608,7 +637,7 @@ def main() -> None:
             env_task, wrong_task = pair.split(":")
             right, wrong = (closed_loop(checkpoint("rt1"), env_task, TASK_DESCRIPTIONS[t], unseen,
                                         args.eval_max_steps, args.size, checks / f"{env_task}_told_{t}.json",
-                                        run=run_rt1, crop=args.crop)
+                                        run=run_rt1, crop=args.crop, render=args.render)
                             for t in (env_task, wrong_task))
             if right and wrong:
                 results["language_swap"].append({"env_task": env_task, "wrong_task": wrong_task, "right": right,
@@ -617,7 +646,8 @@ def main() -> None:
         for task in args.seen:
             seen_seeds = recording["tasks"][task]["seeds"][: args.eval_episodes]
             seen, new = (closed_loop(checkpoint("rt1"), task, TASK_DESCRIPTIONS[task], seeds, args.eval_max_steps,
-                                     args.size, checks / f"{task}_{kind}.json", run=run_rt1, crop=args.crop)
+                                     args.size, checks / f"{task}_{kind}.json", run=run_rt1, crop=args.crop,
+                                     render=args.render)
                          for kind, seeds in (("seen", seen_seeds), ("unseen", unseen)))
             if seen and new:
                 results["seen_vs_unseen"].append({"task": task, "seen": seen, "unseen": new})
@@ -650,11 +680,11 @@ def scaling(args: argparse.Namespace, results: dict) -> None:
         if scaling_data.exists():
             shutil.rmtree(scaling_data)
         record(scaling_data, [task], max(args.scaling_demos), args.size, max_steps=args.record_max_steps, seed=0,
-               crop=args.crop)
+               crop=args.crop, shadows=args.render == "lerobot", multisampling=args.render != "flat")
     recording = json.loads((scaling_data / "recording_summary.json").read_text())
     if (recording["size"], recording.get("crop")) != (args.size, args.crop):
-        raise SystemExit(f"{scaling_data} holds {recording['size']} px demonstrations, crop {recording.get('crop')}, "
-                         f"not {args.size} px, crop {args.crop}: choose another --out")
+        raise SystemExit(f"{ERROR}{scaling_data} holds {recording['size']} px demonstrations, crop "
+                         f"{recording.get('crop')}, not {args.size} px, crop {args.crop}: choose another --out")
     # points reported earlier stay reported (with their own episode count) until re-evaluated here; a
     # curve of other frames (size, crop) or steps is replaced, never mixed with this one
     before = results.get("scaling") or {}
@@ -674,7 +704,7 @@ def scaling(args: argparse.Namespace, results: dict) -> None:
                      extra=(f"--dataset.episodes={episodes}", *rt1_amp(args)), save_every=args.save_every)
         run = args.out / f"scaling_{task}_runs" / f"eval_demos_{n}"
         result = evaluate(out / "checkpoints/last/pretrained_model", task, run, args.scaling_eval_episodes,
-                          args.eval_max_steps, args.size, [], run=run_rt1, crop=args.crop)
+                          args.eval_max_steps, args.size, [], run=run_rt1, crop=args.crop, render=args.render)
         if result:
             results["scaling"]["runs"][str(n)] = {**result, "demos": n, "train_wall_s": round(wall, 1),
                                                   "use_amp": trained_use_amp(out / "checkpoints/last/pretrained_model")}

@@ -61,7 +61,8 @@ def test_command_line_errors_are_one_line(tmp_path, monkeypatch, capsys):
         with pytest.raises(SystemExit) as exit_:
             bench.main()
         err = capsys.readouterr().err
-        assert exit_.value.code == 2 and message in err and "Traceback" not in err, err
+        assert exit_.value.code == 2 and err.count("\n") == 1 and err.startswith("benchmark.py: error: "), err
+        assert message in err
 
 
 def test_bf16_loss_curve_tracks_fp32():

@@ -7,8 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from lerobot_rt1.scheduling import lerobot_command
+from scheduling import lerobot_command
 
 pytestmark = pytest.mark.slow
 STUDY = Path(__file__).parents[2] / "studies/metaworld"
@@ -87,8 +86,9 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     from metaworld_multitask import previous_results
 
     assert previous_results(tmp_path / "res", {**results, "steps": 3}) == {}  # another study's are not kept
-    with pytest.raises(SystemExit, match="choose another --out"):  # never a recording of other counts
+    with pytest.raises(SystemExit, match="choose another --out") as error:  # never a recording of other counts
         study_in_process(monkeypatch, capsys, *args, "--task-episodes", "reach-v3=3")
+    assert str(error.value).startswith("metaworld_multitask.py: error: ") and "\n" not in str(error.value)
     # a larger recording for a new run starts from this one and records only the third demonstration
     study_in_process(monkeypatch, capsys, *MW_SMOKE, f"--out={tmp_path / 'mw3'}", f"--results={tmp_path / 'res3'}",
                      "--task-episodes", "reach-v3=3", f"--extend-recording={tmp_path / 'mw/dataset'}", "--until=record")
