@@ -490,8 +490,9 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
             **({"native_bf16": cpu_has_fast_bfloat16()} if device == "cpu" else {}),
             "torch": torch.__version__,
         },
-        "config": {"camera": "1 x 300x300", "history": config.n_obs_steps, "backbone": config.vision_backbone,
-                   "layers": config.num_layers, "action_dim": 11, "batch": 1},
+        # the select_action sections' model (the deploy section describes its own robot and cameras)
+        "config": {"camera": "1 x 300x300" if set(sections) - {"deploy"} else None, "history": config.n_obs_steps,
+                   "backbone": config.vision_backbone, "layers": config.num_layers, "action_dim": 11, "batch": 1},
         "params": {
             "vision_film_efficientnet": _params(model.vision),
             "token_learner": _params(model.token_learner),
