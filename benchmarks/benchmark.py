@@ -8,6 +8,7 @@ median (and p90) over repeats after warm-up; every ratio compares figures from t
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import json
 import math
@@ -26,6 +27,7 @@ import torch
 import torchvision
 from lerobot.configs.types import FeatureType, PolicyFeature
 
+from lerobot_rt1 import cpu_linear
 from lerobot_rt1.configuration_rt1 import RT1Config, cpu_has_fast_bfloat16
 from lerobot_rt1.film_efficientnet import RT1Conv2d
 from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION, RT1Policy
@@ -62,6 +64,60 @@ def _cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+# what decides CPU kernels: the CPU's vector units, and the variables that cap the ISA torch, oneDNN and MKL use
+CPU_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_tile", "amx_bf16")
+ISA_CAPS = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "MKL_ENABLE_INSTRUCTIONS")
+
+
+def _cpu_flags() -> list[str]:
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
+    except OSError:
+        flags = []
+    return [flag for flag in CPU_FLAGS if flag in flags]
+
+
+@contextlib.contextmanager
+def _linear_path(onednn: bool):
+    """The transformer's linear layers on oneDNN's inner product (``cpu_linear``) or on ``nn.Linear``,
+    whatever this CPU would choose, to time both in one run."""
+    chosen = cpu_linear.onednn_linear_pays
+    cpu_linear.onednn_linear_pays = lambda: onednn
+    try:
+        yield
+    finally:
+        cpu_linear.onednn_linear_pays = chosen
+
+
+def _linear_compare(policy: RT1Policy, floor: Callable, steps: int, warmup: int, hw) -> dict:
+    """Closed-loop ``select_action`` with the transformer on oneDNN's inner product and on ``nn.Linear``
+    (two copies of the policy, same frames), and the bare-B3 floor, interleaved step by step."""
+    twin = copy.deepcopy(policy)
+    frames = torch.rand(steps + warmup, 1, 3, *hw)
+    instruction = torch.randn(1, 512)
+    times: dict[str, list[float]] = {"onednn": [], "nn_linear": [], "floor": []}
+    same = 0
+    policy.reset()
+    twin.reset()
+    with torch.inference_mode():
+        for i in range(steps + warmup):
+            obs = {CAM: frames[i], OBS_INSTRUCTION: instruction}
+            step: dict[str, object] = {}
+            for name, run_step in (("onednn", lambda o=obs: policy.select_action(o)),
+                                   ("nn_linear", lambda o=obs: twin.select_action(o)), ("floor", floor)):
+                with _linear_path(name == "onednn"):
+                    start = time.perf_counter()
+                    step[name] = run_step()
+                    times[name].append((time.perf_counter() - start) * 1e3)
+            same += int(torch.equal(step["onednn"], step["nn_linear"]))
+    rows = {name: _summary(t[warmup:]) for name, t in times.items()}
+    return {**rows, "actions_equal": f"{same}/{steps + warmup}",
+            "onednn_over_floor": round(rows["onednn"]["p50_ms"] / rows["floor"]["p50_ms"], 3),
+            "nn_linear_over_floor": round(rows["nn_linear"]["p50_ms"] / rows["floor"]["p50_ms"], 3),
+            "speedup": round(rows["nn_linear"]["p50_ms"] / rows["onednn"]["p50_ms"], 3)}
 
 
 def _sync(device: str) -> None:
@@ -144,29 +200,41 @@ def _robot_policy(device: str, **overrides) -> tuple[RT1Policy, Callable, Callab
     return policy, pre, post
 
 
-def _deploy_latency(device: str, ticks: int, warmup: int, **overrides) -> dict:
+def _deploy_latency(device: str, ticks: int, warmup: int, compare_linear: bool = False, **overrides) -> dict:
     """One control tick as `lerobot-rollout`'s sync inference runs it: the robot's raw observation (uint8
     640x480 frames, joint floats) -> LeRobot's `prepare_observation_for_inference` -> preprocessor ->
-    `select_action` -> postprocessor; per-tick p50 / p99 against a 30 fps and a 3 Hz budget."""
+    `select_action` -> postprocessor; per-tick p50 / p99 against a 30 fps and a 3 Hz budget. With
+    ``compare_linear``, {"onednn": row, "nn_linear": row}: two copies of the policy, the transformer on
+    oneDNN's inner product and on ``nn.Linear``, tick by tick on the same observations."""
     import numpy as np
     from lerobot.policies.utils import prepare_observation_for_inference
 
     policy, pre, post = _robot_policy(device, **overrides)
+    variants = {"onednn": policy, "nn_linear": copy.deepcopy(policy)} if compare_linear else {"default": policy}
     rng = np.random.default_rng(0)
-    policy.reset()
-    times = []
+    times: dict[str, list[float]] = {name: [] for name in variants}
+    for each in variants.values():
+        each.reset()
     with torch.inference_mode():
         for i in range(ticks + warmup):
             raw = {f"observation.images.{c}": rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
                    for c in ROBOT_CAMERAS}
             raw["observation.state"] = rng.uniform(-100, 100, len(ROBOT_JOINTS)).astype(np.float32)
-            _sync(device)
-            start = time.perf_counter()
-            observation = prepare_observation_for_inference(raw, torch.device(device), "pick up the cube", "so100")
-            post(policy.select_action(pre(observation))).cpu()
-            _sync(device)
-            if i >= warmup:
-                times.append((time.perf_counter() - start) * 1e3)
+            for name, each in variants.items():
+                with _linear_path(name == "onednn") if compare_linear else contextlib.nullcontext():
+                    _sync(device)
+                    start = time.perf_counter()
+                    observation = prepare_observation_for_inference(dict(raw), torch.device(device), "pick up the cube",
+                                                                    "so100")
+                    post(each.select_action(pre(observation))).cpu()
+                    _sync(device)
+                if i >= warmup:
+                    times[name].append((time.perf_counter() - start) * 1e3)
+    rows = {name: _tick_row(t) for name, t in times.items()}
+    return rows if compare_linear else rows["default"]
+
+
+def _tick_row(times: list[float]) -> dict:
     ordered = sorted(times)
     p99 = ordered[min(len(ordered) - 1, math.ceil(0.99 * len(ordered)) - 1)]
     row = {"p50_ms": round(statistics.median(ordered), 2), "p99_ms": round(p99, 2),
@@ -487,7 +555,10 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
             "device": device,
             "name": torch.cuda.get_device_name() if device.startswith("cuda") else _cpu_name(),
             "torch_threads": torch.get_num_threads(),
-            **({"native_bf16": cpu_has_fast_bfloat16()} if device == "cpu" else {}),
+            **({"native_bf16": cpu_has_fast_bfloat16(), "cpu_flags": _cpu_flags(),
+                "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+                "isa_caps": {k: os.environ[k] for k in ISA_CAPS if k in os.environ},
+                "onednn_linear": cpu_linear.onednn_linear_pays()} if device == "cpu" else {}),
             "torch": torch.__version__,
         },
         # the select_action sections' model (the deploy section describes its own robot and cameras)
@@ -556,6 +627,9 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
             "closed_loop_hz": round(1e3 / latency["p50_ms"], 2),
         }
 
+        if device == "cpu":
+            result["select_action_linear"] = _linear_compare(policy, lambda: bare(frame), steps, 3, hw)
+
         if agreement_steps:
             result["select_action_bf16"] = _agreement(policy, agreement_steps, device, hw)
 
@@ -567,6 +641,9 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
                      "history_stride=10",
             "budget_ms": {"30fps": round(1e3 / 30, 2), "3hz": round(1e3 / 3, 2)},
             "every_tick": _deploy_latency(device, max(10, steps), 3),
+            # the same tick with the transformer on oneDNN's inner product and on nn.Linear, interleaved
+            **({"every_tick_linear": _deploy_latency(device, max(10, steps), 3, compare_linear=True)}
+               if device == "cpu" else {}),
             "hold": _deploy_latency(device, max(30, 3 * steps), 3, history_stride_control="hold"),
         }
 
@@ -663,6 +740,13 @@ def markdown_table(result: dict) -> str:
             ("4 envs batched, per env", f"{result['select_action_batch4']['per_env_ms']} ms "
              f"({r['batch4_per_env_over_batch1']}x of batch 1)"),
         ]
+    if "select_action_linear" in result:
+        lin = result["select_action_linear"]
+        rows.append(("`select_action` p50, transformer on oneDNN's inner product / `nn.Linear` (interleaved)",
+                     f"{lin['onednn']['p50_ms']} / {lin['nn_linear']['p50_ms']} ms ({lin['onednn_over_floor']}x / "
+                     f"{lin['nn_linear_over_floor']}x the floor; actions equal {lin['actions_equal']}; this CPU "
+                     f"{'takes' if m.get('onednn_linear') else 'keeps'} "
+                     f"{'oneDNN' if m.get('onednn_linear') else '`nn.Linear`'})"))
     if "train_full_size" in result:
         rows += _train_rows("full size", result["train_full_size"])
     if "train_metaworld_cpu" in result:

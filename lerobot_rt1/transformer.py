@@ -10,6 +10,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from lerobot_rt1.configuration_rt1 import FEED_FORWARD_TYPES
+from lerobot_rt1.cpu_linear import RT1Linear
 
 
 def rt1_attention_mask(num_frames: int, tokens_per_frame: int, action_dim: int, autoregressive: bool) -> Tensor:
@@ -37,8 +38,8 @@ class SelfAttention(nn.Module):
     def __init__(self, dim: int, num_heads: int, head_dim: int, dropout: float):
         super().__init__()
         self.num_heads, self.head_dim, self.dropout = num_heads, head_dim, dropout
-        self.qkv = nn.Linear(dim, 3 * num_heads * head_dim)
-        self.out = nn.Linear(num_heads * head_dim, dim)
+        self.qkv = RT1Linear(dim, 3 * num_heads * head_dim)
+        self.out = RT1Linear(num_heads * head_dim, dim)
 
     def forward(self, x: Tensor, mask: Tensor, rows: Tensor | None = None) -> Tensor:
         """x: (B, L, D), mask: (L, L) bool -> (B, L, D); with ``rows`` (R,) only those queries -> (B, R, D)."""
@@ -47,9 +48,8 @@ class SelfAttention(nn.Module):
         if rows is None:
             q, k, v = self.qkv(x).view(b, length, 3, heads, self.head_dim).permute(2, 0, 3, 1, 4)
         else:
-            weight, bias = self.qkv.weight, self.qkv.bias
-            q = F.linear(x[:, rows], weight[:width], bias[:width]).view(b, -1, heads, self.head_dim).transpose(1, 2)
-            kv = F.linear(x, weight[width:], bias[width:])
+            q = self.qkv.project(x[:, rows], slice(0, width)).view(b, -1, heads, self.head_dim).transpose(1, 2)
+            kv = self.qkv.project(x, slice(width, None))
             k, v = kv.view(b, length, 2, heads, self.head_dim).permute(2, 0, 3, 1, 4)
             mask = mask[rows]
         y = F.scaled_dot_product_attention(
@@ -69,13 +69,13 @@ class FeedForward(nn.Module):
             raise ValueError(f"Unknown feed_forward {kind!r}; expected one of {FEED_FORWARD_TYPES}.")
         self.kind = kind
         if kind == "linear":
-            self.fc = nn.Linear(dim, dim)
+            self.fc = RT1Linear(dim, dim)
         elif kind == "gelu":
-            self.fc = nn.Linear(dim, hidden_dim)
-            self.proj = nn.Linear(hidden_dim, dim)
+            self.fc = RT1Linear(dim, hidden_dim)
+            self.proj = RT1Linear(hidden_dim, dim)
         else:
-            self.fc = nn.Linear(dim, 2 * hidden_dim)
-            self.proj = nn.Linear(hidden_dim, dim)
+            self.fc = RT1Linear(dim, 2 * hidden_dim)
+            self.proj = RT1Linear(hidden_dim, dim)
 
     def forward(self, x: Tensor) -> Tensor:
         if self.kind == "linear":
@@ -125,12 +125,12 @@ class Transformer(nn.Module):
         max_len: int = 114,
     ):
         super().__init__()
-        self.token_proj = nn.Linear(dim, dim)
+        self.token_proj = RT1Linear(dim, dim)
         self.position = nn.Embedding(max_len, dim)
         self.blocks = nn.ModuleList(
             Block(dim, num_heads, head_dim, ff_dim, ff_kind, dropout) for _ in range(num_layers)
         )
-        self.head = nn.Linear(dim, vocab_size)
+        self.head = RT1Linear(dim, vocab_size)
 
     def forward(self, tokens: Tensor, mask: Tensor, readout: Tensor | None = None) -> Tensor:
         """tokens: (B, L, D), L <= max_len; mask: (L, L) bool -> logits (B, L, vocab_size).

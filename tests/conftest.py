@@ -28,3 +28,13 @@ def pytest_collection_modifyitems(config, items):
     """The slow tests first, the examples' (the longest) before the others, so that parallel workers
     (`scripts/test.sh` runs pytest-xdist) start the long runs at once and end together."""
     items.sort(key=lambda item: (item.get_closest_marker("slow") is None, item.path.name != "test_examples.py"))
+
+
+@pytest.fixture
+def lerobot_policy_server(tmp_path, monkeypatch):
+    """LeRobot's ``policy_server`` module, first imported with the test's own folder as the working
+    directory: its class-level logger writes ``./logs`` (never into the checkout)."""
+    monkeypatch.chdir(tmp_path)
+    from lerobot.async_inference import policy_server
+
+    return policy_server

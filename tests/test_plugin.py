@@ -75,8 +75,10 @@ def test_config_module_imports_no_model_code():
     assert out.strip() == "['lerobot_rt1', 'lerobot_rt1.configuration_rt1']"
 
 
-def test_policy_server_leaves_lerobots_served_types_alone():
-    from lerobot.async_inference import constants, policy_server
+def test_policy_server_leaves_lerobots_served_types_alone(lerobot_policy_server):
+    from lerobot.async_inference import constants
+
+    policy_server = lerobot_policy_server
 
     from lerobot_rt1.policy_server import _server_class
 
@@ -86,10 +88,11 @@ def test_policy_server_leaves_lerobots_served_types_alone():
     assert constants.SUPPORTED_POLICIES == before and "rt1" not in policy_server.SUPPORTED_POLICIES
 
 
-def test_policy_server_names_what_a_lerobot_release_lacks(monkeypatch):
+def test_policy_server_names_what_a_lerobot_release_lacks(monkeypatch, lerobot_policy_server):
     import lerobot
     import pytest
-    from lerobot.async_inference import policy_server
+
+    policy_server = lerobot_policy_server
 
     from lerobot_rt1.policy_server import _server_class
 

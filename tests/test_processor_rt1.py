@@ -115,7 +115,8 @@ def test_processors_save_and_reload_in_a_fresh_process(tmp_path: Path):
     subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path)], check=True)
     reloaded = torch.load(tmp_path / "out.pt")
     out = pre(batch)
-    assert torch.equal(reloaded["instruction"], out[OBS_INSTRUCTION])
+    # the sentence encoder's float sums may be ordered differently in another process (thread count)
+    torch.testing.assert_close(reloaded["instruction"], out[OBS_INSTRUCTION], rtol=0, atol=1e-5)
     assert torch.equal(reloaded["tokens"], out["action.tokens"])
     assert torch.equal(reloaded["actions"], post(out["action.tokens"][:, -1]))
 

@@ -271,7 +271,8 @@ def test_async_inference_serves_rt1_to_a_robot_client(robot_checkpoint, tmp_path
     assert not (Path.cwd() / "logs").exists() or not any((Path.cwd() / "logs").iterdir())
 
 
-def test_policy_server_sets_the_history_for_its_fps_and_refuses_one_that_breaks_it(robot_checkpoint):
+def test_policy_server_sets_the_history_for_its_fps_and_refuses_one_that_breaks_it(robot_checkpoint,
+                                                                                   lerobot_policy_server):
     """In process: the server's policy instructions and action numbering for the 30 fps, stride-10 checkpoint."""
     import pickle
     from types import SimpleNamespace

@@ -129,3 +129,40 @@ def test_deploy_latency_rows_time_the_robot_path():
         assert row["p50_ms"] <= row["p99_ms"]
         assert row["holds_30fps"] == (row["p99_ms"] <= 1e3 / 30) and row["holds_3hz"] == (row["p99_ms"] <= 1e3 / 3)
     assert hold["p50_ms"] < every["p50_ms"] / 2, (hold, every)
+
+
+def test_linear_paths_are_timed_side_by_side(monkeypatch):
+    """``select_action_linear`` and the deploy tick's ``every_tick_linear``: the oneDNN copy of the policy
+    really takes oneDNN's inner product, the other ``nn.Linear``, and this CPU's own choice is restored."""
+    from lerobot_rt1 import cpu_linear
+
+    if not torch.backends.mkldnn.is_available():
+        pytest.skip("torch built without oneDNN")
+    chosen, reorders = cpu_linear.onednn_linear_pays, []
+    reorder = cpu_linear._reorder
+    monkeypatch.setattr(cpu_linear, "_reorder", lambda *a: reorders.append(a) or reorder(*a))
+    policy = RT1Policy(tiny_config(image_shape=(3, *HW))).eval()
+    row = bench._linear_compare(policy, lambda: torch.ones(64, 64) @ torch.ones(64, 64), 4, 1, HW)
+    assert reorders and cpu_linear.onednn_linear_pays is chosen
+    assert {"onednn", "nn_linear", "floor"} <= set(row) and row["onednn"]["n"] == row["nn_linear"]["n"] == 4
+    assert row["actions_equal"].endswith("/5") and row["speedup"] == round(
+        row["nn_linear"]["p50_ms"] / row["onednn"]["p50_ms"], 3)
+    tiny = {k: v for k, v in TINY.items() if k not in ("device", "pretrained_backbone_weights")}
+    ticks = bench._deploy_latency("cpu", 3, 1, compare_linear=True, **tiny)
+    assert set(ticks) == {"onednn", "nn_linear"} and ticks["onednn"]["n"] == ticks["nn_linear"]["n"] == 3
+    assert set(bench._cpu_flags()) <= set(bench.CPU_FLAGS)
+
+
+def test_commit_comparison_child_imports_the_checkout_it_is_given(tmp_path, monkeypatch, capsys):
+    sys.path.insert(0, str(BENCHMARKS))
+    import compare_commits
+
+    root = BENCHMARKS.parent
+    result = compare_commits.child(root, allocator=True, steps=1, batch_size=2)
+    assert len(result["step_ms"]) == 1 and Path(result["package"]).resolve().is_relative_to(root)
+    assert result["optimizer"] == "Adam fused"
+    monkeypatch.setattr(sys, "argv", ["compare_commits.py", str(tmp_path)])
+    with pytest.raises(SystemExit):
+        compare_commits.main()
+    assert capsys.readouterr().err.strip() == (f"compare_commits.py: error: {tmp_path}: not a checkout of this "
+                                               "project (no lerobot_rt1/)")
