@@ -1,14 +1,15 @@
-"""The transformer's linear layers on AVX2 CPUs: oneDNN's inner product for inference.
+"""The transformer's linear layers on AMD and AVX2 CPUs: oneDNN's inner product for inference.
 
-On a CPU whose widest vector unit is AVX2 (many AMD laptops and robot computers), torch's ``nn.Linear``
-runs MKL's sgemm, which at RT-1's shapes (90 rows x 512 -> 3072 for q/k/v, batch 1) reaches a fraction
-of the machine's speed; oneDNN's inner product on a weight reordered once into its blocked layout does
-the same product in about half the time. ``RT1Linear`` is an ``nn.Linear`` (same parameters, same
-state dict) that takes that path when it pays and changes nothing anywhere else:
+torch's ``nn.Linear`` runs MKL's sgemm on the CPU. On AMD CPUs (AVX2-only EPYCs and laptops, and
+AVX-512 Zen 4 alike) and on CPUs whose widest vector unit is AVX2, MKL reaches a fraction of the
+machine's speed at RT-1's shapes (90-114 rows x 512 -> 3072 for q/k/v, batch 1); oneDNN's inner
+product on a weight reordered once into its blocked layout does the same product faster
+(``docs/performance.md``). ``RT1Linear`` is an ``nn.Linear`` (same parameters, same state dict) that
+takes that path when it pays and changes nothing anywhere else:
 
 - only without autograd (``torch.no_grad`` / ``inference_mode``: the policy's ``select_action``), on
-  the CPU, in float32, outside autocast and ``torch.compile``, and only where torch's CPU capability is
-  AVX2 (an AVX-512 or AMX CPU, and CUDA, keep ``nn.Linear``);
+  the CPU, in float32, outside autocast and ``torch.compile``, and only on an AMD CPU or where torch's
+  CPU capability is AVX2 (Intel's AVX-512 and AMX CPUs, and CUDA, keep ``nn.Linear``);
 - the reordered weight is made on first use and again whenever the weight changes (an optimizer step,
   ``load_state_dict``); it lives in a cache keyed by the parameter, not in the module or its state dict;
 - no global setting of torch, MKL or oneDNN is touched.
@@ -19,6 +20,7 @@ The result is the same product up to float32 rounding (the tests compare logits 
 from __future__ import annotations
 
 import functools
+import platform
 import weakref
 
 import torch
@@ -30,11 +32,28 @@ from torch import Tensor, nn
 _REORDERED: dict[int, dict[tuple[int, int], tuple[tuple[int, int], Tensor]]] = {}
 
 
+def _cpu_vendor() -> str:
+    """``AuthenticAMD``, ``GenuineIntel``, ... (Linux's ``/proc/cpuinfo``; elsewhere the platform's processor)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("vendor_id"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
 @functools.cache
 def onednn_linear_pays() -> bool:
-    """Whether this CPU's float32 inference takes oneDNN's inner product (torch's CPU capability AVX2)."""
-    return (torch.backends.mkldnn.is_available() and torch.backends.cpu.get_cpu_capability() == "AVX2"
-            and hasattr(torch.ops.mkldnn, "_linear_pointwise") and hasattr(torch.ops.mkldnn, "_reorder_linear_weight"))
+    """Whether this CPU's float32 inference takes oneDNN's inner product: an AMD CPU, or torch's CPU
+    capability AVX2 (read once, when first needed)."""
+    capability = torch.backends.cpu.get_cpu_capability()
+    if not capability.startswith("AVX"):  # (ARM, or no AVX2: not measured)
+        return False
+    fits = capability == "AVX2" or "AMD" in _cpu_vendor()
+    return (fits and torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+            and hasattr(torch.ops.mkldnn, "_reorder_linear_weight"))
 
 
 def _takes_onednn(x: Tensor, weight: Tensor) -> bool:

@@ -110,15 +110,17 @@ def test_reordered_weight_follows_the_weights(onednn):
     assert onednn["reorders"] == 4
 
 
-@pytest.mark.parametrize(("capability", "pays"), [("AVX2", True), ("AVX512", False), ("DEFAULT", False)])
-def test_pays_on_avx2_cpus_only(monkeypatch, capability, pays):
+@pytest.mark.parametrize(("capability", "vendor", "pays"), [
+    ("AVX2", "GenuineIntel", True), ("AVX512", "GenuineIntel", False), ("AVX512", "AuthenticAMD", True),
+    ("AVX2", "AuthenticAMD", True), ("DEFAULT", "AuthenticAMD", False), ("DEFAULT", "GenuineIntel", False)])
+def test_pays_on_amd_and_avx2_cpus(monkeypatch, capability, vendor, pays):
     monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: capability)
+    monkeypatch.setattr(cpu_linear, "_cpu_vendor", lambda: vendor)
     cpu_linear.onednn_linear_pays.cache_clear()
     try:
         assert cpu_linear.onednn_linear_pays() is pays
     finally:
         cpu_linear.onednn_linear_pays.cache_clear()
-
 
 
 def test_reordered_weights_go_with_their_layer(onednn):
