@@ -56,14 +56,7 @@ def _config(device: str, action_dim: int, image_hw: tuple[int, int], **overrides
 
 
 def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    return cpu_linear.cpuinfo("model name") or platform.processor() or platform.machine()
 
 
 # what decides CPU kernels: the CPU's vector units, and the variables that cap the ISA torch, oneDNN and MKL use
@@ -72,11 +65,7 @@ ISA_CAPS = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "MKL_ENABLE_INSTRUCTION
 
 
 def _cpu_flags() -> list[str]:
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
-    except OSError:
-        flags = []
+    flags = (cpu_linear.cpuinfo("flags") or "").split()
     return [flag for flag in CPU_FLAGS if flag in flags]
 
 

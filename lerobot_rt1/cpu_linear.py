@@ -32,16 +32,21 @@ from torch import Tensor, nn
 _REORDERED: dict[int, dict[tuple[int, int], tuple[tuple[int, int], Tensor]]] = {}
 
 
-def _cpu_vendor() -> str:
-    """``AuthenticAMD``, ``GenuineIntel``, ... (Linux's ``/proc/cpuinfo``; elsewhere the platform's processor)."""
+def cpuinfo(field: str) -> str | None:
+    """The first ``field`` line of Linux's ``/proc/cpuinfo`` (``vendor_id``, ``model name``, ``flags``), or None."""
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
-                if line.startswith("vendor_id"):
+                if line.split(":", 1)[0].strip() == field:
                     return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return platform.processor()
+    return None
+
+
+def _cpu_vendor() -> str:
+    """``AuthenticAMD``, ``GenuineIntel``, ... (elsewhere than Linux, the platform's processor string)."""
+    return cpuinfo("vendor_id") or platform.processor()
 
 
 @functools.cache
