@@ -11,7 +11,9 @@ takes that path when it pays and changes nothing anywhere else:
   the CPU, in float32, outside autocast and ``torch.compile``, and only on an AMD CPU or where torch's
   CPU capability is AVX2 (Intel's AVX-512 and AMX CPUs, and CUDA, keep ``nn.Linear``);
 - the reordered weight is made on first use and again whenever the weight changes (an optimizer step,
-  ``load_state_dict``); it lives in a cache keyed by the parameter, not in the module or its state dict;
+  ``load_state_dict``); it lives in a cache keyed by the parameter, not in the module or its state dict,
+  and goes with the parameter (a second copy of the transformer's weights while a policy acts: 77 MB
+  at full size);
 - no global setting of torch, MKL or oneDNN is touched.
 
 The result is the same product up to float32 rounding (the tests compare logits and tokens).
