@@ -334,6 +334,24 @@ def mean_success(evals: dict, tasks: list[str]) -> float | None:
     return sum(evals[t]["success"] for t in tasks) / len(tasks) if all(t in evals for t in tasks) else None
 
 
+def difficulty_groups(tasks: list[str]) -> dict[str, list[str]]:
+    """LeRobot's MetaWorld difficulty groups (``metaworld_config.json``: easy, medium, hard, very_hard) of which
+    every task is in ``tasks``; empty unless the tasks cover a whole group (MT50 covers all four)."""
+    from lerobot.envs.metaworld import DIFFICULTY_TO_TASKS
+
+    return {group: list(members) for group, members in DIFFICULTY_TO_TASKS.items()
+            if members and set(members) <= set(tasks)}
+
+
+def group_success(evals: dict, groups: dict[str, list[str]]) -> dict:
+    """Each group's mean success and, as published MT50 tables score it ("Avg"), the plain mean of the group
+    means (not of the tasks); None where a group is not fully evaluated yet."""
+    per_group = {group: mean_success(evals, members) for group, members in groups.items()}
+    done = [m for m in per_group.values() if m is not None]
+    group_mean = sum(done) / len(done) if groups and len(done) == len(groups) else None
+    return {"groups": per_group, "group_mean": group_mean}
+
+
 def columns(results: dict) -> list[tuple[str, str, str]]:
     """(policy, setting, label) of every policy setting in ``results``, in POLICIES order."""
     out = []
@@ -354,8 +372,12 @@ def write_results(results: dict, results_dir: Path) -> None:
 
     results_dir.mkdir(parents=True, exist_ok=True)
     tasks, cols = results["tasks"], columns(results)
+    groups = difficulty_groups(tasks)
     for name, entry in results["policies"].items():
         entry["mean_success"] = {s: mean_success(entry["eval"].get(s, {}), tasks) for s in POLICIES[name]["settings"]}
+        if groups:
+            entry["group_success"] = {s: group_success(entry["eval"].get(s, {}), groups)
+                                      for s in POLICIES[name]["settings"]}
     (results_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
 
     def cell(name: str, setting: str, task: str) -> str:
@@ -375,7 +397,17 @@ def write_results(results: dict, results_dir: Path) -> None:
         lines.append(f"| {task} | {results['instructions'][task]} | "
                      + " | ".join([demos, *(cell(n, s, task) for n, s, _ in cols)]) + " |")
     means = [results["policies"][n]["mean_success"][s] for n, s, _ in cols]
-    lines.append("| **mean** | | |" + "".join(f" {'-' if m is None else f'**{m:.0%}**'} |" for m in means))
+    def shown(m: float | None) -> str:
+        return f" {'-' if m is None else f'**{m:.0%}**'} |"
+
+    lines.append(("| **mean over tasks (pooled)** | | |" if groups else "| **mean** | | |")
+                 + "".join(shown(m) for m in means))
+    for group, members in groups.items():
+        lines.append(f"| **{group.replace('_', ' ')} ({len(members)} tasks)** | | |" + "".join(
+            shown(results["policies"][n]["group_success"][s]["groups"][group]) for n, s, _ in cols))
+    if groups:
+        lines.append("| **mean of the group means (published \"Avg\")** | | |" + "".join(
+            shown(results["policies"][n]["group_success"][s]["group_mean"]) for n, s, _ in cols))
     for check in results.get("language_swap", []):
         lines += ["", f"Language swap, RT-1 in `{check['env_task']}`: its own instruction "
                   f"{check['right']['success']:.0%}, the instruction of `{check['wrong_task']}` "

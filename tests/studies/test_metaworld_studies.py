@@ -281,3 +281,33 @@ def test_final_error_is_measured_before_metaworlds_reset():
     (_, _, terminated, _, _), ended = step_measuring_end(env, 2, lambda: env.position)
     assert terminated and ended == 4 and env.position == 0  # measured at the end, then reset
     assert "reset" not in vars(env)  # the env's own reset is back
+
+
+def test_mt50_is_scored_by_difficulty_group_as_published(tmp_path):
+    """The published MT50 "Avg" is the plain mean of the four group means (easy 28, medium 11, hard 6, very
+    hard 5 tasks), not the mean over the 50 tasks; both are reported, and each group."""
+    from metaworld_multitask import _mt50, difficulty_groups, group_success, write_results
+
+    tasks = _mt50()
+    groups = difficulty_groups(tasks)
+    assert {g: len(m) for g, m in groups.items()} == {"easy": 28, "medium": 11, "hard": 6, "very_hard": 5}
+    assert difficulty_groups(["reach-v3", "push-v3"]) == {}  # no whole group: no group rows
+    # every easy task solved, nothing else: pooled 28/50, groups (1 + 0 + 0 + 0) / 4
+    evals = {t: {"success": 1.0 if t in groups["easy"] else 0.0, "episodes": 10, "wall_s": 1} for t in tasks}
+    scored = group_success(evals, groups)
+    assert scored["groups"] == {"easy": 1.0, "medium": 0.0, "hard": 0.0, "very_hard": 0.0}
+    assert scored["group_mean"] == 0.25
+    assert group_success({t: evals[t] for t in tasks[:-1]}, groups)["group_mean"] is None  # one task still running
+    results = {"tasks": tasks, "instructions": {t: t for t in tasks}, "steps": 2, "batch_size": 2, "seed": 1,
+               "size": 64, "eval": {"episodes": 10, "max_steps": 500, "first_seed": 10_000},
+               "recording": {"tasks": {}},
+               "policies": {"rt1": {"label": "RT-1", "train_wall_s": 1.0, "loss_curve": [(1, 5.0)],
+                                    "loss_name": "token cross-entropy", "eval": {"default": evals}}},
+               "wall_s": {"record": 1.0, "train": {"rt1": 1.0}, "eval": {"rt1/default": 1.0}}}
+    write_results(results, tmp_path / "res")
+    table = (tmp_path / "res/results.md").read_text()
+    assert "| **mean over tasks (pooled)** | | | **56%** |" in table
+    assert "| **easy (28 tasks)** | | | **100%** |" in table and "| **very hard (5 tasks)** | | | **0%** |" in table
+    assert '| **mean of the group means (published "Avg")** | | | **25%** |' in table
+    written = json.loads((tmp_path / "res/results.json").read_text())
+    assert written["policies"]["rt1"]["group_success"]["default"]["group_mean"] == 0.25
