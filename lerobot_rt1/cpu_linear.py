@@ -90,7 +90,7 @@ def _reordered(weight: Tensor, rows: slice, batch_rows: int) -> Tensor:
 
 
 class RT1Linear(nn.Linear):
-    """``nn.Linear`` that runs oneDNN's inner product for float32 CPU inference on AVX2 CPUs (see module)."""
+    """``nn.Linear`` that runs oneDNN's inner product for float32 CPU inference on AMD and AVX2 CPUs (see module)."""
 
     def forward(self, x: Tensor) -> Tensor:
         """(..., in_features) -> (..., out_features)."""
