@@ -19,7 +19,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from lerobot_rt1.configuration_rt1 import BINNING_RULES
+from lerobot_rt1.configuration_rt1 import BINNING_RULES, DISCRETE_DECODINGS
 
 
 class ActionTokenizer:
@@ -30,6 +30,9 @@ class ActionTokenizer:
         num_bins: vocabulary size per dimension (RT-1: 256).
         discrete_dims: ``{dim index: number of classes}`` for dimensions that hold a class index.
         binning: ``"uniform"`` or ``"rt1_official"`` (see the module docstring).
+        discrete_decoding: ``"classes"``: a discrete dim's token must be one of its classes (a token beyond
+            them is an error); ``"rt1_official"``: a token beyond the classes decodes to class 0, as the
+            official detokenizer reads ``terminate_episode``.
     """
 
     def __init__(
@@ -38,9 +41,12 @@ class ActionTokenizer:
         num_bins: int = 256,
         discrete_dims: dict[int, int] | None = None,
         binning: str = "uniform",
+        discrete_decoding: str = "classes",
     ):
         if binning not in BINNING_RULES:
             raise ValueError(f"Unknown action binning rule {binning!r}; expected one of {BINNING_RULES}.")
+        if discrete_decoding not in DISCRETE_DECODINGS:
+            raise ValueError(f"Unknown discrete decoding {discrete_decoding!r}; expected one of {DISCRETE_DECODINGS}.")
         discrete_dims = dict(discrete_dims or {})
         for dim, n_classes in discrete_dims.items():
             if not 0 <= dim < action_dim:
@@ -52,6 +58,7 @@ class ActionTokenizer:
         self.action_dim = action_dim
         self.num_bins = num_bins
         self.binning = binning
+        self.discrete_decoding = discrete_decoding
         self.discrete_dims = discrete_dims
         is_discrete = torch.zeros(action_dim, dtype=torch.bool)
         is_discrete[list(discrete_dims)] = True
@@ -102,6 +109,14 @@ class ActionTokenizer:
             values = (t + 0.5) / self.num_bins * 2.0 - 1.0
         else:
             values = t / (self.num_bins - 1) * 2.0 - 1.0
+        for dim, n_classes in self.discrete_dims.items():
+            beyond = tokens[..., dim] >= n_classes
+            if not bool(beyond.any()):
+                continue
+            if self.discrete_decoding == "classes":
+                raise ValueError(f"Discrete action dim {dim} got token {int(tokens[..., dim][beyond].flatten()[0])}; "
+                                 f"its classes are 0..{n_classes - 1}.")
+            t[..., dim] = t[..., dim].masked_fill(beyond, 0.0)
         is_discrete = self._is_discrete.to(tokens.device)
         return torch.where(is_discrete, t, values)
 

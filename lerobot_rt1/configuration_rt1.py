@@ -23,6 +23,13 @@ BINNING_RULES = ("uniform", "rt1_official")  # action_tokenizer.py
 PADDING_MODES = ("tf_same", "symmetric")  # film_efficientnet.py
 STRIDE_CONTROLS = ("every_tick", "hold")  # history.py / RT1Policy
 FEED_FORWARD_TYPES = ("linear", "gelu", "swiglu")  # transformer.py
+HISTORY_WARMUPS = ("repeat_first", "grow")  # history.py
+DISCRETE_DECODINGS = ("classes", "rt1_official")  # action_tokenizer.py / RT1Policy
+INSTRUCTION_EMBEDDERS = ("use_multilingual_v3", "tfhub")  # instruction_embedding.py
+
+# ImageNet's channel statistics, the encoder's input normalisation for new policies.
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 @OptimizerConfig.register_subclass("rt1_adam")
@@ -77,6 +84,10 @@ class RT1Config(PreTrainedConfig):
             closed-loop history alike. 1 (default): consecutive frames, right for data recorded at RT-1's
             3 Hz (the fractal data). On a 30 fps robot recording, 10 spaces the 6 frames 1/3 s apart (2 s
             in all) as RT-1's 3 Hz control does.
+        history_warmup: the closed loop's first ``n_obs_steps - 1`` steps. ``repeat_first`` (default): the
+            episode's first frame fills the window, as LeRobot's dataset pads an episode's start in training.
+            ``grow``: the window holds only the frames seen so far (the official network's start from its
+            zero state, whose unwritten frame slots no token attends to).
         history_stride_control: what ``select_action`` does at the control ticks between spaced frames
             (one call per dataset frame, i.e. at the recording's fps). ``every_tick`` (default): encode each
             tick's frame once and act at every tick from the spaced window ending at it, exactly the windows
@@ -86,11 +97,17 @@ class RT1Config(PreTrainedConfig):
         normalization_mapping: LeRobot normalization per feature type. Frames stay in [0, 1] (the encoder
             applies ImageNet statistics itself); actions go to [-1, 1] by MIN_MAX (or QUANTILES) before binning.
         instruction_key: a dataset feature holding a precomputed 512-d instruction embedding; None embeds
-            the ``task`` string.
+            the ``task`` string. With a key, a ``task`` string is embedded into it only by a ``tfhub`` embedder.
+        instruction_embedder: what embeds ``task``: ``use_multilingual_v3`` (default: the packaged USE
+            multilingual v3, offline) or ``tfhub`` (a local TF-Hub sentence encoder folder, e.g. the
+            USE-large v5 that Google's RT-1 checkpoints were trained with; needs TensorFlow).
+        instruction_embedder_path: the TF-Hub folder of the ``tfhub`` embedder.
         instruction: the instruction for observations that come without one (an env without language,
             such as PushT under ``lerobot-eval``: ``--policy.instruction="push the T"``). None: the training
             data's task when it had one; a policy trained on several tasks then refuses, saying how to give one.
         use_state: add one ``observation.state`` token per frame (RT-1 uses images only).
+        action_names: what each action dim is (saved with the policy: the training data's names of ``action``
+            when it has a flat list of them; a converted Google checkpoint's 11 spec entries); empty: unnamed.
         dataset_fps / dataset_tasks: the training data's fps and task strings, saved with a policy trained on a dataset
             (None / empty for a policy made without a dataset). The policy server checks a robot's fps against
             ``dataset_fps``; a single-task policy given no instruction takes its one task (see ``instruction``).
@@ -100,6 +117,10 @@ class RT1Config(PreTrainedConfig):
         pretrained_backbone_weights: torchvision weights enum name for a new policy, or None to start from
             scratch. ``from_pretrained`` never downloads them: the checkpoint holds every weight.
         image_size: (H, W) every frame is resized to (RT-1: 300x300, aspect not kept).
+        image_mean / image_std: the encoder's input normalisation ``(x - mean) / std`` of [0, 1] frames
+            (ImageNet's; a converted Google checkpoint carries its own, see ``convert_tf``).
+        batch_norm_eps: the backbone's BatchNorm epsilon; None keeps torchvision's (1e-5 for B0-B4). Keras,
+            and so Google's checkpoints: 1e-3.
         backbone_padding: ``tf_same`` (Keras' asymmetric stride-2 padding, RT-1's 9x9 grid at 300x300) or
             ``symmetric`` (torchvision's: 10x10 at 300x300).
         use_film: condition every MBConv block on the instruction (RT-1) or not (ablation).
@@ -110,7 +131,10 @@ class RT1Config(PreTrainedConfig):
         token_learner_hidden_dim: width of TokenLearner's MLP (RT-1: 64).
 
     Transformer:
-        dim_model: token width (RT-1: 512).
+        dim_model: the transformer's width (RT-1: 512).
+        image_token_dim: width of the image tokens (the encoder's 1x1 projection and TokenLearner), which the
+            transformer's input Dense maps to ``dim_model``; None: ``dim_model``. (Google's rt1multirobot:
+            512-d tokens, a 1024-wide transformer.)
         num_layers / num_heads / head_dim: depth, heads and per-head width (RT-1: 8 / 8 / 128).
         feed_forward: ``linear`` (RT-1's single Dense), ``gelu`` or ``swiglu``.
         dim_feedforward: hidden width of the ``gelu`` / ``swiglu`` feed-forward (unused by ``linear``).
@@ -125,6 +149,12 @@ class RT1Config(PreTrainedConfig):
         discrete_action_dims: action dims holding a class index (RT-1's mode token, a binary gripper); they
             bypass normalization and take one token per class.
         discrete_action_classes: the number of classes of each ``discrete_action_dims`` entry.
+        discrete_action_decoding: ``classes`` (default): a discrete dim's token is the argmax over its classes.
+            ``rt1_official``: the argmax over all ``num_bins`` tokens, a token beyond the classes read as
+            class 0 (the official detokenizer of ``terminate_episode``).
+        action_token_order: which action dim each of the A action tokens predicts (a permutation of
+            0..A-1); empty: token k predicts dim k. Google's checkpoints emit their tokens in the order of
+            the gin macro ``ACTION_ORDER``, not in the order of the flattened action.
 
     Training preset:
         random_shift: augmentation, zero-pad then random-crop by this fraction of (H, W); RT-1 pads 20/256
@@ -143,6 +173,7 @@ class RT1Config(PreTrainedConfig):
     n_obs_steps: int = 6
     history_stride: int = 1
     history_stride_control: str = "every_tick"
+    history_warmup: str = "repeat_first"
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
             "VISUAL": NormalizationMode.IDENTITY,
@@ -151,8 +182,11 @@ class RT1Config(PreTrainedConfig):
         }
     )
     instruction_key: str | None = None
+    instruction_embedder: str = "use_multilingual_v3"
+    instruction_embedder_path: str | None = None
     instruction: str | None = None
     use_state: bool = False
+    action_names: list[str] = field(default_factory=list)
     dataset_fps: float | None = None
     dataset_tasks: list[str] = field(default_factory=list)
 
@@ -160,6 +194,9 @@ class RT1Config(PreTrainedConfig):
     vision_backbone: str = "efficientnet_b3"
     pretrained_backbone_weights: str | None = "EfficientNet_B3_Weights.IMAGENET1K_V1"
     image_size: tuple[int, int] = (300, 300)
+    image_mean: tuple[float, float, float] = IMAGENET_MEAN
+    image_std: tuple[float, float, float] = IMAGENET_STD
+    batch_norm_eps: float | None = None
     backbone_padding: str = "tf_same"
     use_film: bool = True
     backbone_stochastic_depth: float = 0.2
@@ -169,6 +206,7 @@ class RT1Config(PreTrainedConfig):
 
     # Transformer.
     dim_model: int = 512
+    image_token_dim: int | None = None
     num_layers: int = 8
     num_heads: int = 8
     head_dim: int = 128
@@ -182,6 +220,8 @@ class RT1Config(PreTrainedConfig):
     action_binning: str = "uniform"
     discrete_action_dims: list[int] = field(default_factory=list)
     discrete_action_classes: list[int] = field(default_factory=list)
+    discrete_action_decoding: str = "classes"
+    action_token_order: list[int] = field(default_factory=list)
 
     # Training preset.
     random_shift: tuple[float, float] = (20 / 256, 50 / 320)
@@ -206,6 +246,9 @@ class RT1Config(PreTrainedConfig):
             ("backbone_padding", self.backbone_padding, PADDING_MODES),
             ("feed_forward", self.feed_forward, FEED_FORWARD_TYPES),
             ("action_binning", self.action_binning, BINNING_RULES),
+            ("history_warmup", self.history_warmup, HISTORY_WARMUPS),
+            ("discrete_action_decoding", self.discrete_action_decoding, DISCRETE_DECODINGS),
+            ("instruction_embedder", self.instruction_embedder, INSTRUCTION_EMBEDDERS),
         ):
             if value not in allowed:
                 raise ValueError(f"`{name}` must be one of {allowed}, got {value!r}.")
@@ -221,6 +264,16 @@ class RT1Config(PreTrainedConfig):
             )
         if len(set(self.discrete_action_dims)) != len(self.discrete_action_dims):
             raise ValueError(f"`discrete_action_dims` has duplicates: {self.discrete_action_dims}.")
+        if self.autoregressive and self.history_warmup != "repeat_first":
+            raise ValueError("The autoregressive ablation keeps a full window of past actions: it needs "
+                             "history_warmup='repeat_first'.")
+        for name in ("image_mean", "image_std"):
+            values = tuple(getattr(self, name))
+            if len(values) != 3 or (name == "image_std" and min(values) <= 0):
+                raise ValueError(f"`{name}` must be 3 numbers (RGB){', all > 0' if name == 'image_std' else ''}, "
+                                 f"got {values}.")
+        if self.batch_norm_eps is not None and self.batch_norm_eps <= 0:
+            raise ValueError(f"`batch_norm_eps` must be > 0 (or None: torchvision's), got {self.batch_norm_eps}.")
 
     @property
     def discrete_actions(self) -> dict[int, int]:
@@ -230,6 +283,11 @@ class RT1Config(PreTrainedConfig):
     @property
     def action_dim(self) -> int:
         return self.action_feature.shape[0]
+
+    @property
+    def token_dim(self) -> int:
+        """Width of the image tokens: ``image_token_dim``, else ``dim_model``."""
+        return self.image_token_dim or self.dim_model
 
     @property
     def tokens_per_image(self) -> int:
@@ -268,6 +326,11 @@ class RT1Config(PreTrainedConfig):
             )
         if len(self.action_feature.shape) != 1:
             raise ValueError(f"`{ACTION}` must be a vector, got shape {self.action_feature.shape}.")
+        if self.action_names and len(self.action_names) != self.action_dim:
+            raise ValueError(f"`action_names` names {len(self.action_names)} dims; `{ACTION}` has {self.action_dim}.")
+        if self.action_token_order and sorted(self.action_token_order) != list(range(self.action_dim)):
+            raise ValueError(f"`action_token_order` must be a permutation of the {self.action_dim} action dims "
+                             f"0..{self.action_dim - 1}, got {self.action_token_order}.")
         for dim in self.discrete_action_dims:
             if not 0 <= dim < self.action_dim:
                 raise ValueError(

@@ -24,11 +24,8 @@ from torch import Tensor, nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 from torchvision.ops.misc import Conv2dNormActivation
 
-from lerobot_rt1.configuration_rt1 import PADDING_MODES
+from lerobot_rt1.configuration_rt1 import IMAGENET_MEAN, IMAGENET_STD, PADDING_MODES
 from lerobot_rt1.film import FiLM
-
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 
 def depthwise_tap_grad() -> bool:
     """Whether new encoders sum their stride-1 depthwise weight gradients tap by tap on the CPU (the default);
@@ -185,6 +182,8 @@ class FiLMEfficientNet(nn.Module):
         use_film: if False, no FiLM layers are built and the context is ignored.
         stochastic_depth: per-block drop probability of the MBConv residual branches in training
             (0.2 in both torchvision and the Keras EfficientNet RT-1 builds on).
+        mean / std: the input normalisation ``(x - mean) / std`` per RGB channel (ImageNet's by default).
+        batch_norm_eps: every BatchNorm's epsilon; None keeps torchvision's (Keras: 1e-3).
     """
 
     def __init__(
@@ -197,12 +196,19 @@ class FiLMEfficientNet(nn.Module):
         padding: str = "tf_same",
         use_film: bool = True,
         stochastic_depth: float = 0.2,
+        mean: tuple[float, float, float] = IMAGENET_MEAN,
+        std: tuple[float, float, float] = IMAGENET_STD,
+        batch_norm_eps: float | None = None,
     ):
         super().__init__()
         if padding not in PADDING_MODES:
             raise ValueError(f"Unknown backbone padding {padding!r}; expected one of {PADDING_MODES}.")
         features = build_efficientnet(backbone, weights, stochastic_depth)
         _adapt_convs(features, tf_same=padding == "tf_same", cpu_tap_grad=depthwise_tap_grad())
+        if batch_norm_eps is not None:
+            for norm in features.modules():
+                if isinstance(norm, nn.BatchNorm2d):
+                    norm.eps = batch_norm_eps
         self.image_size = tuple(image_size)
         self.use_film = use_film
         self.stem = features[0]
@@ -212,8 +218,8 @@ class FiLMEfficientNet(nn.Module):
         if use_film:
             self.films = nn.ModuleList(FiLM(context_dim, block.out_channels) for block in self.blocks)
             self.proj_film = FiLM(context_dim, out_dim)
-        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1), persistent=False)
         self._folded: tuple[tuple[tuple[int, int], ...], nn.Module, nn.ModuleList, nn.Module] | None = None
 
     def _backbone(self) -> tuple[nn.Module, nn.ModuleList, nn.Module]:

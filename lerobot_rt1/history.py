@@ -16,12 +16,13 @@ class FrameHistory:
     With ``stride`` S it keeps the last (T - 1) * S + 1 frames and hands out every S-th, ending at the
     newest: the window ``-(T-1)*S, ..., -S, 0`` that training samples (``observation_delta_indices``).
     An episode's first frame fills the whole history, as LeRobot's dataset pads the start of an episode
-    (it clamps indices before the episode to its first frame). A batch of another size starts a new
-    history. The autoregressive ablation also keeps its past action tokens and which of them are padding.
+    (it clamps indices before the episode to its first frame); with ``grow=True`` the window instead holds
+    only the frames seen so far (1, 2, ... up to T: the official network's start from its zero state, where
+    no token attends to a frame slot not yet written). A batch of another size starts a new history. The autoregressive ablation also keeps its past action tokens and which of them are padding.
     """
 
-    def __init__(self, length: int, stride: int = 1):
-        self.length, self.stride = length, stride
+    def __init__(self, length: int, stride: int = 1, grow: bool = False):
+        self.length, self.stride, self.grow = length, stride, grow
         self.clear()
 
     def clear(self) -> None:
@@ -31,17 +32,19 @@ class FrameHistory:
 
     @property
     def tokens(self) -> Tensor | None:
-        """The window (B, T, N, D): every S-th kept frame, ending at the newest."""
-        return None if self.frames is None else self.frames[:, :: self.stride]
+        """The window (B, T, N, D): every S-th kept frame, ending at the newest (with ``grow``, T grows from 1)."""
+        if self.frames is None:
+            return None
+        return self.frames[:, (self.frames.shape[1] - 1) % self.stride :: self.stride]
 
     def push(self, frame_tokens: Tensor) -> Tensor:
         """Add each environment's new frame (B, 1, N, D); returns the window (B, T, N, D)."""
+        kept = (self.length - 1) * self.stride + 1
         if self.frames is None or self.frames.shape[0] != frame_tokens.shape[0]:
-            kept = (self.length - 1) * self.stride + 1
-            self.frames = frame_tokens.expand(-1, kept, -1, -1).contiguous()
+            self.frames = frame_tokens if self.grow else frame_tokens.expand(-1, kept, -1, -1).contiguous()
             self.actions = self.actions_pad = None
         else:
-            self.frames = torch.cat([self.frames[:, 1:], frame_tokens], dim=1)
+            self.frames = torch.cat([self.frames[:, 1 if self.frames.shape[1] == kept else 0 :], frame_tokens], dim=1)
         return self.tokens
 
     def action_window(self, action_dim: int) -> tuple[Tensor, Tensor]:

@@ -17,7 +17,8 @@ from lerobot_rt1.configuration_rt1 import RT1Config
 
 # Fields that describe the run or the machine, not the model.
 _NOT_ARCHITECTURE = {"input_features", "output_features", "device", "push_to_hub", "repo_id", "private", "tags",
-                     "license", "pretrained_path", "pretrained_revision", "use_peft", "dataset_fps", "dataset_tasks"}
+                     "license", "pretrained_path", "pretrained_revision", "use_peft", "dataset_fps", "dataset_tasks",
+                     "action_names"}
 
 CITATION = """@article{brohan2022rt1,
   title   = {RT-1: Robotics Transformer for Real-World Control at Scale},

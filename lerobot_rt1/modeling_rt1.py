@@ -19,7 +19,6 @@ import contextlib
 import dataclasses
 import logging
 import os
-from functools import cache
 from pathlib import Path
 
 import safetensors
@@ -63,25 +62,29 @@ class RT1(nn.Module):
         self.vision = FiLMEfficientNet(
             backbone=config.vision_backbone,
             weights=config.pretrained_backbone_weights if backbone_weights else None,
-            out_dim=config.dim_model,
+            out_dim=config.token_dim,
             context_dim=EMBEDDING_DIM,
             image_size=tuple(config.image_size),
             padding=config.backbone_padding,
             use_film=config.use_film,
             stochastic_depth=config.backbone_stochastic_depth,
+            mean=tuple(config.image_mean),
+            std=tuple(config.image_std),
+            batch_norm_eps=config.batch_norm_eps,
         )
         self.token_learner = (
-            TokenLearner(config.dim_model, config.num_image_tokens, config.token_learner_hidden_dim)
+            TokenLearner(config.token_dim, config.num_image_tokens, config.token_learner_hidden_dim)
             if config.use_token_learner
             else None
         )
         if config.use_state:
-            self.state_proj = nn.Linear(config.robot_state_feature.shape[0], config.dim_model)
+            self.state_proj = nn.Linear(config.robot_state_feature.shape[0], config.token_dim)
         self.action_dim = config.action_dim
         self.tokens_per_frame = config.tokens_per_frame
         step = self.tokens_per_frame + self.action_dim
         self.transformer = Transformer(
             dim=config.dim_model,
+            token_dim=config.token_dim,
             num_layers=config.num_layers,
             num_heads=config.num_heads,
             head_dim=config.head_dim,
@@ -92,7 +95,7 @@ class RT1(nn.Module):
             max_len=config.n_obs_steps * step,
         )
         if config.autoregressive:
-            self.action_embedding = nn.Embedding(config.num_bins, config.dim_model)
+            self.action_embedding = nn.Embedding(config.num_bins, config.token_dim)
         mask = rt1_attention_mask(config.n_obs_steps, self.tokens_per_frame, self.action_dim, config.autoregressive)
         self.register_buffer("attention_mask", mask, persistent=False)
         # The logit of action dim k at frame t is read one position before its slot: k = 0 reads the
@@ -193,12 +196,11 @@ def _say_if_saved_by_an_earlier_version(checkpoint: str | Path) -> None:
                         "%s` once.", checkpoint, checkpoint)
 
 
-@cache
-def _embedded(text: str) -> Tensor:
-    """The (512,) USE embedding of one instruction, computed once per process."""
+def _embedded(text: str, config: RT1Config) -> Tensor:
+    """The (512,) embedding of one instruction by the policy's embedder (cached by the embedder)."""
     from lerobot_rt1.instruction_embedding import shared_embedder
 
-    return shared_embedder()([text])[0]
+    return shared_embedder(config.instruction_embedder, config.instruction_embedder_path)([text])[0]
 
 
 class RT1Policy(PreTrainedPolicy):
@@ -219,22 +221,37 @@ class RT1Policy(PreTrainedPolicy):
         if dataset_meta is not None:  # saved with the checkpoint (a copy: the config passed in stays as it was)
             tasks = dataset_meta.tasks  # LeRobot's: a DataFrame indexed by the task strings
             tasks = tasks if callable(getattr(tasks, "index", None)) else tasks.index
+            names = (getattr(dataset_meta, "features", None) or {}).get(ACTION, {}).get("names")
+            named = isinstance(names, list) and all(isinstance(n, str) for n in names) and (
+                config.action_feature is None or len(names) == config.action_feature.shape[0])
             config = dataclasses.replace(config, dataset_fps=float(dataset_meta.fps),
-                                         dataset_tasks=[str(task) for task in tasks])
+                                         dataset_tasks=[str(task) for task in tasks],
+                                         action_names=list(names) if named else list(config.action_names))
         super().__init__(config)
         config.validate_features()
         self.model = RT1(config, backbone_weights=backbone_weights)
         self.action_tokenizer = ActionTokenizer(
-            config.action_dim, config.num_bins, config.discrete_actions, config.action_binning
+            config.action_dim, config.num_bins, config.discrete_actions, config.action_binning,
+            config.discrete_action_decoding,
         )
-        self.register_buffer("valid_tokens", self.action_tokenizer.valid_logits_mask(), persistent=False)
+        # Action token k predicts action dim ``token_order[k]``; the batch's tokens and the policy's outputs
+        # are in action-dim order, the model's in token order.
+        order = config.action_token_order or list(range(config.action_dim))
+        self.reorders = order != list(range(config.action_dim))
+        self.register_buffer("token_order", torch.tensor(order), persistent=False)
+        self.register_buffer("dim_order", torch.argsort(torch.tensor(order)), persistent=False)
+        valid = self.action_tokenizer.valid_logits_mask()
+        if config.discrete_action_decoding == "rt1_official":
+            valid = torch.ones_like(valid)  # argmax over every token (the detokenizer reads a stray one as 0)
+        self.register_buffer("valid_tokens", valid[order], persistent=False)
         self._use_stride(config.history_stride)
 
     def _use_stride(self, stride: int) -> None:
         """Closed loop with ``stride`` control ticks from one history frame to the next."""
         self.stride = stride
         self.hold = stride > 1 and self.config.history_stride_control == "hold"
-        self.history = FrameHistory(self.config.n_obs_steps, 1 if self.hold else stride)
+        self.history = FrameHistory(self.config.n_obs_steps, 1 if self.hold else stride,
+                                    grow=self.config.history_warmup == "grow")
         self._held: Tensor | None = None  # with ``hold``: the action repeated until the next spaced frame
         self._ticks = 0
 
@@ -289,9 +306,15 @@ class RT1Policy(PreTrainedPolicy):
 
         key = self.config.instruction_key or OBS_INSTRUCTION
         if key not in batch:
+            if self.config.instruction_key is None:
+                raise KeyError(
+                    f"RT-1 needs the instruction embedding `{key}` in the batch; run the policy's preprocessor "
+                    "(make_rt1_pre_post_processors), which embeds `task`."
+                )
             raise KeyError(
-                f"RT-1 needs the instruction embedding `{key}` in the batch; run the policy's preprocessor "
-                "(make_rt1_pre_post_processors), which embeds `task`."
+                f"This RT-1 takes its instruction as a precomputed {EMBEDDING_DIM}-d vector `{key}` "
+                "(instruction_key), missing from the batch. Give it, or let the preprocessor embed `task` with "
+                "--policy.instruction_embedder=tfhub --policy.instruction_embedder_path=<TF-Hub folder>."
             )
         instruction = batch[key]
         if instruction.dim() == 1:  # one unbatched embedding (custom keys are not batched by LeRobot)
@@ -327,7 +350,7 @@ class RT1Policy(PreTrainedPolicy):
                 "--task=\"...\" (lerobot-rollout, the robot client).")
         if text is None:
             text = self.config.dataset_tasks[0] if self.config.dataset_tasks else ""
-        return _embedded(text)
+        return _embedded(text, self.config)
 
     def _window(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         keys = [*self.config.image_features, ACTION_TOKENS] + ([OBS_STATE] if self.config.use_state else [])
@@ -343,7 +366,9 @@ class RT1Policy(PreTrainedPolicy):
                 "tokenizer writes it from `action`."
             )
         batch = self._window(batch)
-        targets = batch[ACTION_TOKENS]  # (B, T, A)
+        targets = batch[ACTION_TOKENS]  # (B, T, A), in token order from here on
+        if self.reorders:
+            targets = targets[..., self.token_order]
         b, t, a = targets.shape
         pad = batch.get(f"{ACTION}_is_pad")
         pad = torch.zeros(b, t, dtype=torch.bool, device=targets.device) if pad is None else pad.bool()
@@ -362,8 +387,13 @@ class RT1Policy(PreTrainedPolicy):
     # ---- inference -----------------------------------------------------------------------------
 
     def _valid_only(self, logits: Tensor) -> Tensor:
-        """(..., A, V) logits with the tokens a dimension may not take (beyond a discrete dim's classes) at -inf."""
+        """(..., A, V) logits (token order) with the tokens a dimension may not take (beyond a discrete dim's
+        classes, unless ``discrete_action_decoding='rt1_official'``) at -inf."""
         return logits.masked_fill(~self.valid_tokens, float("-inf"))
+
+    def _in_dim_order(self, tokens: Tensor, axis: int = -1) -> Tensor:
+        """Token-order (..., A[, V]) -> action-dim order along ``axis``."""
+        return tokens.index_select(axis, self.dim_order) if self.reorders else tokens
 
     def _precision(self) -> contextlib.AbstractContextManager:
         """Float32 where ``use_amp`` falls back to it (``lerobot-eval`` wraps the rollout in autocast)."""
@@ -392,7 +422,7 @@ class RT1Policy(PreTrainedPolicy):
                         "The autoregressive ablation decodes from its own past actions: use select_action step by step."
                     )
                 frames = self.model.encode_frames(*self._inputs(self._window(batch), time_axis=True))
-                return self._valid_only(self.model.decode(frames, last_frame_only=True)).argmax(-1)
+                return self._in_dim_order(self._valid_only(self.model.decode(frames, last_frame_only=True)).argmax(-1))
             if not self.hold:
                 return self._act(batch)
             batch_size = batch[next(iter(self.config.image_features))].shape[0]
@@ -405,18 +435,20 @@ class RT1Policy(PreTrainedPolicy):
         """Push this tick's frame and decode: tokens (B, 1, A)."""
         frames = self._push_frame(batch)
         if self.config.autoregressive:
-            return self._decode_autoregressive(frames).unsqueeze(1)
-        return self._valid_only(self.model.decode(frames, last_frame_only=True)).argmax(-1)
+            return self._in_dim_order(self._decode_autoregressive(frames).unsqueeze(1))
+        return self._in_dim_order(self._valid_only(self.model.decode(frames, last_frame_only=True)).argmax(-1))
 
     @torch.no_grad()
     def step_logits(self, batch: dict[str, Tensor]) -> Tensor:
-        """Like ``select_action`` (same history), but this step's logits (B, A, V), discrete dims limited to
-        their classes; their argmax is ``select_action``'s tokens. Every call encodes its frame, as an acting
+        """Like ``select_action`` (same history), but this step's logits (B, A, V) in action-dim order,
+        discrete dims limited to their classes (``discrete_action_decoding='classes'``); their argmax is
+        ``select_action``'s tokens. Every call encodes its frame, as an acting
         tick (with ``hold``, call it on the spaced frames only). Not for the autoregressive ablation."""
         if self.config.autoregressive:
             raise NotImplementedError("step_logits: the autoregressive ablation decodes one dimension at a time.")
         with self._precision():
-            return self._valid_only(self.model.decode(self._push_frame(batch), last_frame_only=True)[:, -1])
+            logits = self._valid_only(self.model.decode(self._push_frame(batch), last_frame_only=True)[:, -1])
+            return self._in_dim_order(logits, axis=1)
 
     def _push_frame(self, batch: dict[str, Tensor]) -> Tensor:
         """Encode each environment's new frame into its history; returns the history's tokens (B, T, N, D)."""
@@ -428,7 +460,7 @@ class RT1Policy(PreTrainedPolicy):
         return self.history.push(self.model.encode_frames(images, instruction, state))
 
     def _decode_autoregressive(self, frames: Tensor) -> Tensor:
-        """The paper's ablation: one transformer pass per action dimension; (B, A) tokens."""
+        """The paper's ablation: one transformer pass per action dimension; (B, A) tokens in token order."""
         actions, pad = self.history.action_window(self.config.action_dim)
         for k in range(self.config.action_dim):
             logits = self.model.decode(frames, actions, pad, last_frame_only=True)

@@ -56,8 +56,13 @@ def _device(observation: dict[str, Any]) -> torch.device:
 @ProcessorStepRegistry.register(name="rt1_instruction_embedding")
 @dataclass
 class RT1InstructionEmbeddingStep(ProcessorStep):
-    """Embeds the ``task`` strings with the Universal Sentence Encoder into ``observation.language.embedding``
-    (B, 512).
+    """Embeds the ``task`` strings with the Universal Sentence Encoder into ``output_key`` (B, 512):
+    ``observation.language.embedding``, or a policy's ``instruction_key`` when it takes precomputed vectors
+    and a ``tfhub`` embedder may fill them in (observations that carry the vectors keep them).
+
+    ``embedder``: ``use_multilingual_v3`` (packaged) or ``tfhub`` with ``embedder_path`` (a local TF-Hub
+    folder: USE-large v5 for Google's checkpoints; override it at load time with
+    ``preprocessor_overrides={"rt1_instruction_embedding": {"embedder_path": ...}}``).
 
     Observations without a ``task`` (an env without language, as PushT; ``lerobot-rollout`` without
     ``--task``) are marked in ``observation.language.missing`` (B,) and get the policy's default instruction
@@ -67,6 +72,9 @@ class RT1InstructionEmbeddingStep(ProcessorStep):
 
     task_key: str = "task"
     trained_tasks: list[str] = field(default_factory=list)
+    embedder: str = "use_multilingual_v3"
+    embedder_path: str | None = None
+    output_key: str = OBS_INSTRUCTION
 
     def _texts(self, task: Any, batch_size: int | None) -> list[str]:
         if task is None:
@@ -86,10 +94,19 @@ class RT1InstructionEmbeddingStep(ProcessorStep):
 
     def __call__(self, transition: EnvTransition) -> EnvTransition:
         observation = dict(transition.get(TransitionKey.OBSERVATION) or {})
+        if self.output_key != OBS_INSTRUCTION and self.output_key in observation:
+            return transition  # precomputed vectors (``instruction_key``)
         complementary = transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
         texts = self._texts(complementary.get(self.task_key), _batch_size(observation))
         device = _device(observation)
-        observation[OBS_INSTRUCTION] = shared_embedder()(texts).to(device)
+        if self.embedder == "tfhub" and self.embedder_path is None:
+            raise ValueError(
+                f"This RT-1 takes {EMBEDDING_DIM}-d instruction vectors `{self.output_key}` from a TF-Hub sentence "
+                "encoder (Google's checkpoints: Universal Sentence Encoder large v5); the observation has none and "
+                "no encoder folder is set. Give the vectors, or the folder: `python -m lerobot_rt1.convert_tf ... "
+                "--instruction-embedder-path DIR`, or preprocessor_overrides={'rt1_instruction_embedding': "
+                "{'embedder_path': DIR}}.")
+        observation[self.output_key] = shared_embedder(self.embedder, self.embedder_path)(texts).to(device)
         if not all(texts):
             observation[OBS_NO_INSTRUCTION] = torch.tensor([not text for text in texts], device=device)
         new_transition = dict(transition)
@@ -97,12 +114,13 @@ class RT1InstructionEmbeddingStep(ProcessorStep):
         return new_transition
 
     def get_config(self) -> dict[str, Any]:
-        return {"task_key": self.task_key}
+        return {"task_key": self.task_key, "embedder": self.embedder, "embedder_path": self.embedder_path,
+                "output_key": self.output_key}
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
     ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
-        features[PipelineFeatureType.OBSERVATION][OBS_INSTRUCTION] = PolicyFeature(
+        features[PipelineFeatureType.OBSERVATION][self.output_key] = PolicyFeature(
             type=FeatureType.LANGUAGE, shape=(EMBEDDING_DIM,)
         )
         return features
@@ -188,6 +206,7 @@ class _TokenizerConfig:
     discrete_action_dims: list[int] = field(default_factory=list)
     discrete_action_classes: list[int] = field(default_factory=list)
     binning: str = "uniform"
+    discrete_decoding: str = "classes"
 
     def __post_init__(self):
         self._tokenizer = ActionTokenizer(
@@ -195,6 +214,7 @@ class _TokenizerConfig:
             self.num_bins,
             dict(zip(self.discrete_action_dims, self.discrete_action_classes, strict=True)),
             self.binning,
+            self.discrete_decoding,
         )
 
     def get_config(self) -> dict[str, Any]:
@@ -204,6 +224,7 @@ class _TokenizerConfig:
             "discrete_action_dims": list(self.discrete_action_dims),
             "discrete_action_classes": list(self.discrete_action_classes),
             "binning": self.binning,
+            "discrete_decoding": self.discrete_decoding,
         }
 
     def transform_features(
@@ -273,7 +294,8 @@ def _with_identity_stats(stats: dict | None, dims: list[int]) -> dict | None:
     stats = copy.copy(stats)
     action_stats = {}
     for name, value in stats[ACTION].items():
-        array = np.array(value.cpu() if isinstance(value, torch.Tensor) else value, dtype=np.float64, copy=True)
+        array = np.array(value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else value, dtype=np.float64,
+                         copy=True)
         if name in _IDENTITY_STATS and array.ndim == 1:
             array[dims] = _IDENTITY_STATS[name]
         action_stats[name] = array
@@ -300,6 +322,7 @@ def make_rt1_pre_post_processors(
         "discrete_action_dims": list(config.discrete_action_dims),
         "discrete_action_classes": list(config.discrete_action_classes),
         "binning": config.action_binning,
+        "discrete_decoding": config.discrete_action_decoding,
     }
     state = config.robot_state_feature
     input_steps: list[ProcessorStep] = [
@@ -310,8 +333,11 @@ def make_rt1_pre_post_processors(
         default.normalize,
         RT1ImageFormatStep(cameras=list(config.image_features)),
     ]
+    embedder = {"embedder": config.instruction_embedder, "embedder_path": config.instruction_embedder_path}
     if config.instruction_key is None:
-        input_steps.append(RT1InstructionEmbeddingStep())
+        input_steps.append(RT1InstructionEmbeddingStep(**embedder))
+    elif config.instruction_embedder == "tfhub":
+        input_steps.append(RT1InstructionEmbeddingStep(**embedder, output_key=config.instruction_key))
     input_steps.append(RT1ActionTokenizerStep(**tokenizer_config))
     output_steps: list[ProcessorStep] = [RT1ActionDetokenizerStep(**tokenizer_config), default.unnormalize,
                                          default.to_cpu]

@@ -105,9 +105,9 @@ class Block(nn.Module):
 
 
 class Transformer(nn.Module):
-    """Tokens (B, L, D) -> logits (B, L, vocab_size).
+    """Tokens (B, L, E) -> logits (B, L, vocab_size).
 
-    Every input token goes through one Linear(D, D) and gets a learned absolute position embedding
+    Every input token goes through one Linear(E, D) (E = ``token_dim``, D unless given) and gets a learned absolute position embedding
     (the official ``Dense`` of a one-hot position, i.e. a table of ``max_len`` rows); no final
     LayerNorm before the output head, as in the official code.
     """
@@ -123,9 +123,10 @@ class Transformer(nn.Module):
         dropout: float = 0.1,
         vocab_size: int = 256,
         max_len: int = 114,
+        token_dim: int | None = None,
     ):
         super().__init__()
-        self.token_proj = RT1Linear(dim, dim)
+        self.token_proj = RT1Linear(token_dim or dim, dim)
         self.position = nn.Embedding(max_len, dim)
         self.blocks = nn.ModuleList(
             Block(dim, num_heads, head_dim, ff_dim, ff_kind, dropout) for _ in range(num_layers)
@@ -133,7 +134,7 @@ class Transformer(nn.Module):
         self.head = RT1Linear(dim, vocab_size)
 
     def forward(self, tokens: Tensor, mask: Tensor, readout: Tensor | None = None) -> Tensor:
-        """tokens: (B, L, D), L <= max_len; mask: (L, L) bool -> logits (B, L, vocab_size).
+        """tokens: (B, L, E), L <= max_len; mask: (L, L) bool -> logits (B, L, vocab_size).
 
         With ``readout`` (R,) positions, logits (B, R, vocab_size) of those positions only: the last
         block then computes just those queries (its other outputs would be thrown away).

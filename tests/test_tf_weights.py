@@ -42,14 +42,30 @@ def test_every_official_tensor_has_one_place(policy, name):
     assert len(used) + len(unused) == 732
 
 
-def test_a_larger_transformer_is_named_where_it_differs():
-    """rt1multirobot's 10 layers of width 1024 over 512-d image tokens: the first tensor that does not fit
-    this RT-1's layout is named in one line."""
+def test_rt1multirobot_converts_with_its_wider_transformer():
+    """rt1multirobot: 10 layers of width 1024 over 512-d image tokens. The converter reads its sizes from the
+    index (``image_token_dim`` 512 under ``dim_model`` 1024) and every network tensor finds its place."""
+    from lerobot_rt1.convert_tf import official_config
+
     shapes = {k: e.shape for k, e in read_index(INDEXES / "rt1multirobot.index").items()}
-    policy = rt1(dim_model=1024, num_layers=10, head_dim=256, dim_feedforward=1024)
+    config = official_config(shapes, (np.zeros(3), np.ones(3)))
+    assert (config.dim_model, config.image_token_dim, config.num_layers, config.num_heads, config.head_dim) == (
+        1024, 512, 10, 8, 256)
+    policy = RT1Policy(config, backbone_weights=False)
+    maps = weight_map(policy.model)
+    check_shapes(maps, shapes, policy.state_dict())
+    used = {s for m in maps for s in m.sources}
+    unused = {n for n in shapes if n.startswith(NET)} - used
+    assert all(n.startswith(UNUSED_PREFIXES) for n in unused) and len(used) + len(unused) == 760
+
+
+def test_a_transformer_of_another_width_is_named_where_it_differs():
+    """rt1multirobot's tensors against an RT-1 built 512 wide: the first that does not fit is named in one line."""
+    shapes = {k: e.shape for k, e in read_index(INDEXES / "rt1multirobot.index").items()}
+    policy = rt1(num_layers=10)
     with pytest.raises(ValueError) as error:
         check_shapes(weight_map(policy.model), shapes, policy.state_dict())
-    assert "\n" not in str(error.value) and "(1, 1, 1536, 512)" in str(error.value)
+    assert "\n" not in str(error.value) and "(512, 1024)" in str(error.value)
 
 
 def test_layouts_on_values():

@@ -157,6 +157,11 @@ def main() -> None:
     shapes = {k: tuple(v.shape) for k, v in by_key.items()}
     for key, value in random_weights(shapes, args.seed).items():
         by_key[key].assign(value.astype(by_key[key].dtype.as_numpy_dtype))
+    # Keras' Normalization layer copies its mean and variance into constants when it is built, and again
+    # when weights are loaded through Keras (as the official default loads ImageNet's .h5); an object-based
+    # checkpoint restore does not. Do what Keras' loading does, so the checkpoint's values are the ones used.
+    for layer in net._image_tokenizer._tokenizer.net.layers:
+        layer.finalize_state()
     calibrate_batch_norms(tf, net, frames, instruction)
     statistics = {k: v.numpy() for k, v in by_key.items() if needs_statistics(k)}
     path = root.write(str(args.checkpoint))
