@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -77,11 +79,94 @@ def token_order(order: tuple[str, ...] | list[str]) -> list[int]:
     return [dim for name in order for dim in action_dims(name)]
 
 
-def action_bounds() -> dict[str, np.ndarray]:
+def action_bounds(spec: dict[str, tuple[int, float, float]] = ACTION_SPEC) -> dict[str, np.ndarray]:
     """The action statistics the preprocessor normalizes with: each dim's spec bounds as min / max."""
-    low = np.array([lo for size, lo, _ in ACTION_SPEC.values() for _ in range(size)], dtype=np.float32)
-    high = np.array([hi for size, _, hi in ACTION_SPEC.values() for _ in range(size)], dtype=np.float32)
+    low = np.array([lo for size, lo, _ in spec.values() for _ in range(size)], dtype=np.float32)
+    high = np.array([hi for size, _, hi in spec.values() for _ in range(size)], dtype=np.float32)
     return {"min": low, "max": high}
+
+
+def _parse_text_proto(text: str) -> list[tuple[str, object]]:
+    """A protobuf text-format message as nested ``[(field, value)]`` lists (scalars as their text)."""
+    tokens = re.findall(r'"(?:[^"\\]|\\.)*"|[{}:]|[^\s{}:"]+', text)
+    stack: list[list] = [[]]
+    i = 0
+    while i < len(tokens):
+        token = tokens[i]
+        if token == "}":
+            if len(stack) == 1:
+                raise ValueError("unbalanced '}'")
+            stack.pop()
+            i += 1
+        elif i + 1 < len(tokens) and tokens[i + 1] == "{":
+            message: list = []
+            stack[-1].append((token, message))
+            stack.append(message)
+            i += 2
+        elif i + 2 < len(tokens) and tokens[i + 1] == ":" and tokens[i + 2] == "{":
+            message = []
+            stack[-1].append((token, message))
+            stack.append(message)
+            i += 3
+        elif i + 2 < len(tokens) and tokens[i + 1] == ":":
+            stack[-1].append((token, tokens[i + 2].strip('"')))
+            i += 3
+        else:
+            raise ValueError(f"unexpected {token!r}")
+    if len(stack) != 1:
+        raise ValueError("unbalanced '{'")
+    return stack[0]
+
+
+def _get(message: list, field: str) -> list:
+    return [value for name, value in message if name == field]
+
+
+def spec_bounds(pbtxt: str | Path) -> dict[str, tuple[int, float, float]]:
+    """The action spec of a tf_agents ``policy_specs.pbtxt`` (beside the released checkpoints):
+    ``{name: (size, low, high)}`` of each bounded spec in ``collect_data_spec.action``; a bound given per
+    element (not one number) is an error naming the spec."""
+    try:
+        root = _parse_text_proto(Path(pbtxt).read_text())
+        fields = {f["key"]: f["value"] for f in (dict(x) for x in _get(_get(root, "dict_value")[0], "fields"))}
+        trajectory = _get(fields["collect_data_spec"], "named_tuple_value")[0]
+        values = {v["key"]: v["value"] for v in (dict(x) for x in _get(trajectory, "values"))}
+        actions = _get(values["action"], "dict_value")[0]
+    except (OSError, ValueError, KeyError, IndexError) as e:
+        raise ValueError(f"{pbtxt}: no action spec readable in it ({type(e).__name__}: {e})") from None
+    spec = {}
+    for entry in (dict(x) for x in _get(actions, "fields")):
+        bounded = _get(entry["value"], "bounded_tensor_spec_value")
+        if not bounded:
+            raise ValueError(f"{pbtxt}: action {entry['key']!r} is not a bounded spec")
+        bounded = bounded[0]
+        size = int(np.prod([int(dict(d)["size"]) for d in _get(_get(bounded, "shape")[0], "dim")]))
+        bounds = []
+        for side in ("minimum", "maximum"):
+            tensor = _get(bounded, side)[0]
+            numbers = _get(tensor, "float_val") + _get(tensor, "int_val") + _get(tensor, "double_val")
+            if len(numbers) != 1 or _get(tensor, "tensor_content"):
+                raise ValueError(f"{pbtxt}: action {entry['key']!r} has a {side} per element; only one number "
+                                 "for all its dims is read")
+            bounds.append(float(numbers[0]))
+        spec[entry["key"]] = (size, *bounds)
+    return spec
+
+
+def released_spec(spec: dict[str, tuple[int, float, float]], source: str) -> dict[str, tuple[int, float, float]]:
+    """``ACTION_SPEC`` with the bounds of ``spec`` (read from a checkpoint's ``policy_specs.pbtxt``), after
+    checking it has the released entries and sizes (terminate_episode: 3 classes, 0..1 one-hot)."""
+    if set(spec) != set(ACTION_SPEC):
+        raise ValueError(f"{source}: its action spec has {sorted(spec)}; the converter knows RT-1's "
+                         f"{sorted(ACTION_SPEC)}")
+    out = {}
+    for name, (size, low, high) in ACTION_SPEC.items():
+        their_size, their_low, their_high = spec[name]
+        expected = TERMINATE_CLASSES if name == "terminate_episode" else size
+        if their_size != expected:
+            raise ValueError(f"{source}: action {name!r} has {their_size} dims; RT-1's has {expected}")
+        out[name] = (size, low, high) if name == "terminate_episode" else (size, their_low, their_high)
+    return out
 
 
 def official_config(shapes: dict[str, tuple[int, ...]], normalization: tuple[np.ndarray, np.ndarray],
@@ -168,14 +253,16 @@ def build_policy(read, shapes: dict[str, tuple[int, ...]], order: tuple[str, ...
     return policy.eval()
 
 
-def save(policy, output_dir: Path, source: str) -> Path:
-    """Write ``policy`` with its pre- and postprocessor and a model card naming ``source`` into ``output_dir``."""
+def save(policy, output_dir: Path, source: str, spec: dict[str, tuple[int, float, float]] = ACTION_SPEC,
+         spec_source: str = "the released RT-1 spec") -> Path:
+    """Write ``policy`` with its pre- and postprocessor (actions normalized with the bounds of ``spec``) and a
+    model card naming ``source`` into ``output_dir``."""
     from lerobot_rt1.model_card import rt1_section
     from lerobot_rt1.processor_rt1 import make_rt1_pre_post_processors
 
     output_dir = Path(output_dir)
     policy.save_pretrained(output_dir)
-    stats = {ACTION: {k: torch.from_numpy(v) for k, v in action_bounds().items()}}
+    stats = {ACTION: {k: torch.from_numpy(v) for k, v in action_bounds(spec).items()}}
     preprocessor, postprocessor = make_rt1_pre_post_processors(policy.config, dataset_stats=stats)
     preprocessor.save_pretrained(output_dir)
     postprocessor.save_pretrained(output_dir)
@@ -189,19 +276,61 @@ def save(policy, output_dir: Path, source: str) -> Path:
             "(512-d)",
             f"- action ({len(ACTION_NAMES)} numbers): {', '.join(ACTION_NAMES)}; `terminate_episode` is a class "
             "index (0..2)",
-            f"- action tokens are emitted in the order {', '.join(order)}", "",
+            f"- action tokens are emitted in the order {', '.join(order)}",
+            "- action bounds (from " + spec_source + "): " + ", ".join(
+                f"{name} [{low:g}, {high:g}]" for name, (_, low, high) in spec.items() if name != "terminate_episode"),
+            "",
             rt1_section(policy.config)]
     (output_dir / "README.md").write_text("\n".join(card))
     return output_dir
 
 
+def _is_network(children: set[str]) -> bool:
+    """The official ``TransformerNetwork`` among the objects of a checkpoint's graph."""
+    return {"_image_tokenizer", "_transformer"} <= children
+
+
+_SAVEDMODEL_ALIASES = {"variables", "trainable_variables", "non_trainable_variables", "regularization_losses",
+                       "keras_api", "layer_metrics", "adapt_mean", "adapt_variance"}
+
+
+def _savedmodel_alias(name: str) -> bool:
+    """Children a SavedModel's object graph adds beside a ``tf.train.Checkpoint``'s: Keras' variable lists and
+    API objects, every layer again as ``layer-K``, a Normalization's ``adapt_*`` names of its mean / variance."""
+    return name in _SAVEDMODEL_ALIASES or re.fullmatch(r"layer-\d+", name) is not None
+
+
+def open_official(source: str | Path) -> tuple[Callable[[str], np.ndarray], dict[str, tuple[int, ...]]]:
+    """``read(name)`` and ``{name: shape}`` of an official checkpoint's network tensors, named as in the
+    released ``tf.train.Checkpoint`` bundles (``agent/_actor_network/...``).
+
+    ``source``: a ``tf.train.Checkpoint`` (prefix, ``.index`` file or folder), or a TF SavedModel folder
+    (``saved_model.pb`` + ``variables/``; a tf_agents policy keeps its variables there as
+    ``model_variables/N``: they are named by their path below the network in the bundle's object graph)."""
+    source = Path(source)
+    if source.is_dir() and not any(source.glob("*.index")) and (source / "variables" / "variables.index").is_file():
+        checkpoint = TFCheckpoint(source / "variables" / "variables")
+    else:  # (the official trained_checkpoints/ folders hold both: their tf.train.Checkpoint is read)
+        checkpoint = TFCheckpoint(source)
+    variables = checkpoint.variables()
+    if any(name.startswith(NET) for name in variables):
+        names = {name: name for name in variables if name.startswith(NET)}
+    else:
+        names = {NET + path: key for path, key in checkpoint.object_paths(_is_network, _savedmodel_alias).items()}
+    return (lambda name: checkpoint.read(names[name])), {name: variables[key].shape for name, key in names.items()}
+
+
 def convert_checkpoint(source: str | Path, output_dir: str | Path,
                        order: tuple[str, ...] | list[str] = ACTION_ORDER, embedder_path: str | None = None) -> Path:
-    """Read the official ``tf.train.Checkpoint`` ``source`` and write the policy folder ``output_dir``."""
-    checkpoint = TFCheckpoint(source)
-    shapes = {name: entry.shape for name, entry in checkpoint.variables().items()}
-    policy = build_policy(checkpoint.read, shapes, order, embedder_path)
-    return save(policy, Path(output_dir), Path(source).name)
+    """Read the official checkpoint ``source`` (``open_official``) and write the policy folder ``output_dir``."""
+    read, shapes = open_official(source)
+    policy = build_policy(read, shapes, order, embedder_path)
+    folder = Path(source) if Path(source).is_dir() else Path(source).parent
+    spec, spec_source = ACTION_SPEC, "the released RT-1 spec (no policy_specs.pbtxt beside the checkpoint)"
+    if (folder / "policy_specs.pbtxt").is_file():
+        spec = released_spec(spec_bounds(folder / "policy_specs.pbtxt"), str(folder / "policy_specs.pbtxt"))
+        spec_source = "its policy_specs.pbtxt"
+    return save(policy, Path(output_dir), Path(source).name, spec, spec_source)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -8,6 +8,11 @@ decompressed with pyarrow (already installed with LeRobot's datasets).
 
 Names are the checkpoint's object paths with the ``/.ATTRIBUTES/VARIABLE_VALUE`` suffix dropped, e.g.
 ``agent/_actor_network/_transformer/_output_tokens/kernel``.
+
+A TF SavedModel keeps its variables in such a bundle too (``<folder>/variables/variables``), under the
+keys of the exported object (a tf_agents policy: ``model_variables/0``, ...); the bundle's object graph
+(``_CHECKPOINTABLE_OBJECT_GRAPH``, a ``TrackableObjectGraph``) still holds every object's children, so
+``object_paths`` names each variable by its path below any object of the graph.
 """
 
 from __future__ import annotations
@@ -185,17 +190,10 @@ class TFCheckpoint:
         """The numeric tensors (variables; not the object graph, strings or save counters' bookkeeping)."""
         return {n: e for n, e in self.entries.items() if e.dtype in {np.dtype(d).name for d in _DTYPES.values()}}
 
-    def read(self, name: str) -> np.ndarray:
-        """The tensor ``name`` as a numpy array of its shape (a copy, not a view of the file)."""
+    def _raw(self, name: str) -> bytes:
         if name not in self.entries:
             raise KeyError(f"{name!r} is not in {self.prefix}.index ({len(self.entries)} tensors)")
         entry = self.entries[name]
-        if entry.dtype not in {np.dtype(d).name for d in _DTYPES.values()}:
-            raise BundleError(f"{name}: a {entry.dtype} tensor; only numeric tensors are read")
-        dtype = np.dtype(entry.dtype).newbyteorder("<")
-        count = int(np.prod(entry.shape, dtype=np.int64))
-        if count * dtype.itemsize != entry.size:
-            raise BundleError(f"{name}: {entry.size} bytes in the index for shape {entry.shape} {entry.dtype}")
         path = self.shard_path(entry.shard)
         try:
             with open(path, "rb") as f:
@@ -207,4 +205,86 @@ class TFCheckpoint:
             hint = " (a Git LFS pointer? fetch the file with `git lfs pull`)" if path.stat().st_size < 1024 else ""
             raise BundleError(f"{path}: {name} lies at bytes {entry.offset}-{entry.offset + entry.size}, "
                               f"the file has {path.stat().st_size}{hint}")
+        return raw
+
+    def read(self, name: str) -> np.ndarray:
+        """The tensor ``name`` as a numpy array of its shape (a copy, not a view of the file)."""
+        entry = self.entries.get(name)
+        if entry is not None and entry.dtype not in {np.dtype(d).name for d in _DTYPES.values()}:
+            raise BundleError(f"{name}: a {entry.dtype} tensor; only numeric tensors are read")
+        raw = self._raw(name)
+        dtype = np.dtype(entry.dtype).newbyteorder("<")
+        if int(np.prod(entry.shape, dtype=np.int64)) * dtype.itemsize != entry.size:
+            raise BundleError(f"{name}: {entry.size} bytes in the index for shape {entry.shape} {entry.dtype}")
         return np.frombuffer(raw, dtype=dtype).reshape(entry.shape).astype(dtype.newbyteorder("="))
+
+    def read_strings(self, name: str) -> list[bytes]:
+        """A string tensor's elements, flattened: the bundle stores each element's length (varint), a
+        4-byte checksum of the lengths, then the bytes."""
+        entry = self.entries.get(name)
+        if entry is not None and entry.dtype != "string":
+            raise BundleError(f"{name}: a {entry.dtype} tensor, not strings")
+        raw = self._raw(name)
+        try:
+            lengths, i = [], 0
+            for _ in range(int(np.prod(entry.shape, dtype=np.int64))):
+                length, i = _varint(raw, i)
+                lengths.append(length)
+            i += 4
+            out = []
+            for length in lengths:
+                out.append(raw[i : i + length])
+                i += length
+        except IndexError:
+            raise BundleError(f"{name}: string tensor runs past its {entry.size} bytes") from None
+        if i != len(raw):
+            raise BundleError(f"{name}: string tensor of {len(raw)} bytes holds {i}")
+        return out
+
+    def object_paths(self, is_root, skip=lambda name: False) -> dict[str, str]:
+        """{path below the object: tensor name} for every variable under the first object of the bundle's
+        object graph for which ``is_root(children)`` is true (``children``: the set of its children's names),
+        each variable named by its first path breadth-first, as ``tf.train.Checkpoint`` names them, through
+        no child for which ``skip(name)`` is true (a SavedModel adds aliases such as Keras' ``variables``)."""
+        if GRAPH not in self.entries:
+            raise BundleError(f"{self.prefix}.index has no object graph ({GRAPH})")
+        nodes = _object_graph(self.read_strings(GRAPH)[0])
+        start = next((i for i, (children, _) in enumerate(nodes) if is_root({n for _, n in children})), None)
+        if start is None:
+            raise BundleError(f"{self.prefix}: no object of the sought kind in its object graph ({len(nodes)} objects)")
+        paths, seen, queue = {}, {start}, [(start, "")]
+        for node, path in queue:
+            children, key = nodes[node]
+            if key is not None and path:
+                paths[path] = key.removesuffix(_SUFFIX)
+            for child, name in children:
+                if child not in seen and not skip(name):
+                    seen.add(child)
+                    queue.append((child, f"{path}/{name}" if path else name))
+        return paths
+
+
+GRAPH = "_CHECKPOINTABLE_OBJECT_GRAPH"
+
+
+def _object_graph(data: bytes) -> list[tuple[list[tuple[int, str]], str | None]]:
+    """A ``TrackableObjectGraph``: per object (field 1), its children (field 1: ``ObjectReference`` node_id 1,
+    local_name 2) and the checkpoint key (3) of its ``VARIABLE_VALUE`` attribute (field 2), if any."""
+    nodes = []
+    try:
+        for number, _, node in _fields(data):
+            if number != 1:
+                continue
+            children, key = [], None
+            for field, _, value in _fields(node):
+                if field == 1:
+                    ref = dict((n, v) for n, _, v in _fields(value))
+                    children.append((ref.get(1, 0), ref.get(2, b"").decode()))
+                elif field == 2:
+                    attribute = dict((n, v) for n, _, v in _fields(value))
+                    if attribute.get(1, b"") == b"VARIABLE_VALUE":
+                        key = attribute.get(3, b"").decode()
+            nodes.append((children, key))
+    except (IndexError, ValueError, struct.error, UnicodeDecodeError) as error:
+        raise BundleError(f"unreadable object graph ({error})") from None
+    return nodes

@@ -21,7 +21,7 @@ PARITY = Path(__file__).parent / "parity"
 sys.path[:0] = [str(PARITY), str(Path(__file__).parent / "tools")]
 from run_official import inputs  # noqa: E402  (numpy only)
 from test_parity_fixture import official_weights  # noqa: E402
-from tf_bundle_writer import write_bundle  # noqa: E402
+from tf_bundle_writer import policy_saver_layout, write_bundle  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
@@ -82,6 +82,21 @@ def test_converted_checkpoint_acts_as_the_official_network(converted, official):
         action = postprocessor(policy.select_action(preprocessor(observation)))[0].numpy()
         np.testing.assert_allclose(action, _flat_official_action(rollout["rollout"][t]["actions"]), atol=1e-5,
                                    err_msg=f"step {t}")
+
+
+def test_a_savedmodel_converts_to_the_same_policy(converted, tmp_path):
+    """The same weights laid out as a tf_agents PolicySaver SavedModel (variables ``model_variables/N``,
+    named through the object graph) convert to the same weights and config."""
+    from safetensors.torch import load_file
+
+    weights, _ = official_weights()
+    keys, graph = policy_saver_layout(weights)
+    folder = tmp_path / "rt_1_tf_trained_for_000000000"
+    write_bundle(folder / "variables" / "variables", keys, graph)
+    main([str(folder), str(tmp_path / "from_savedmodel")])
+    ours, theirs = load_file(tmp_path / "from_savedmodel/model.safetensors"), load_file(converted / "model.safetensors")
+    assert ours.keys() == theirs.keys() and all(torch.equal(ours[k], theirs[k]) for k in ours)
+    assert (tmp_path / "from_savedmodel/config.json").read_text() == (converted / "config.json").read_text()
 
 
 def test_a_checkpoint_that_does_not_fit_is_named_in_one_line(tmp_path, capsys):

@@ -66,3 +66,39 @@ def test_errors_name_the_file(tmp_path):
     (tmp_path / "lfs/ckpt-1.data-00000-of-00001").write_text("version https://git-lfs.github.com/spec/v1\n")
     with pytest.raises(BundleError, match="git lfs pull"):
         TFCheckpoint(tmp_path / "lfs").read(NET + "_table")
+
+
+def test_reads_a_savedmodel_tensorflow_wrote():
+    """A SavedModel laid out as tf_agents' PolicySaver writes one (variables ``model_variables/N``): each
+    variable named by its path below the network through the object graph, Keras' aliases skipped."""
+    from lerobot_rt1.convert_tf import _savedmodel_alias, _is_network, open_official, spec_bounds
+
+    folder = FIXTURES / "tf_savedmodel/small"
+    expected = dict(np.load(FIXTURES / "tf_savedmodel/expected.npz"))
+    ckpt = TFCheckpoint(folder / "variables/variables")
+    assert {k.split("/")[0] for k in ckpt.variables()} == {"model_variables", "train_step"}
+    (graph,) = ckpt.read_strings("_CHECKPOINTABLE_OBJECT_GRAPH")
+    assert ckpt.entries["_CHECKPOINTABLE_OBJECT_GRAPH"].size == 2 + 4 + len(graph) and len(graph) >= 128  # varint, crc
+    paths = ckpt.object_paths(_is_network, _savedmodel_alias)
+    assert set(paths) == set(expected)
+    read, shapes = open_official(folder)
+    for name, value in expected.items():
+        np.testing.assert_array_equal(read(NET + name), value)
+        assert shapes[NET + name] == value.shape
+    assert spec_bounds(folder / "policy_specs.pbtxt")["world_vector"] == (3, -2.0, 2.0)
+
+
+def test_the_released_savedmodel_and_spec():
+    """rt1main's own SavedModel variables (its index: the same 732 network tensors as its tf.train.Checkpoint,
+    as ``model_variables/N``) and its action spec; without ``git lfs pull`` the error says so."""
+    from lerobot_rt1.convert_tf import ACTION_SPEC, open_official, released_spec, spec_bounds
+
+    folder = FIXTURES / "rt1_savedmodel/rt1main"
+    saved = read_index(folder / "variables/variables.index")
+    model = sorted(e.shape for k, e in saved.items() if k.startswith("model_variables/"))
+    assert model == sorted(e.shape for k, e in read_index(INDEXES / "rt1main.index").items() if k.startswith(NET))
+    spec = released_spec(spec_bounds(folder / "policy_specs.pbtxt"), "rt1main")
+    assert {k: v[0] for k, v in spec.items()} == {k: v[0] for k, v in ACTION_SPEC.items()}
+    np.testing.assert_allclose([v[1:] for v in spec.values()], [v[1:] for v in ACTION_SPEC.values()], rtol=1e-7)
+    with pytest.raises(BundleError, match="Git LFS pointer"):
+        open_official(folder)

@@ -125,6 +125,37 @@ def calibrate_batch_norms(tf, net, frames, instruction) -> dict:
     return stats
 
 
+def save_policy_like(tf, net, folder: Path) -> None:
+    """The network as a SavedModel laid out as tf_agents' ``PolicySaver`` writes a policy (the released
+    ``rt_1_tf_trained_for_*`` folders): its variables as ``model_variables/N``, a ``train_step``, the policy's
+    dependencies under ``_all_assets`` (TrackableReference pairs, the actor network among them), an
+    ``action`` function, and ``policy_specs.pbtxt`` beside it (the specs' ``StructuredValue`` as text)."""
+    import collections
+
+    from google.protobuf import text_format
+    from tensorflow.python.saved_model import nested_structure_coder
+
+    reference = collections.namedtuple("TrackableReference", ["name", "ref"])
+    saved = tf.Module()
+    saved.model_variables = list(net.variables)
+    saved.train_step = tf.Variable(0, dtype=tf.int64)
+    saved._all_assets = [reference("_actor_network", net)]
+    observation_spec = {name: tf.TensorSpec((1, *spec.shape), spec.dtype) for name, spec in net._input_tensor_spec.items()}
+
+    @tf.function(input_signature=[observation_spec])
+    def action(observation):
+        actions, _ = net(observation, network_state=initial_state(tf, net), training=False)
+        return actions
+
+    saved.action = action
+    tf.saved_model.save(saved, str(folder))
+    trajectory = collections.namedtuple("Trajectory", ["observation", "action"])
+    specs = {"collect_data_spec": trajectory(dict(net._input_tensor_spec.items()), dict(net._output_tensor_spec.items())),
+             "policy_state_spec": dict(net.state_spec.items())}
+    proto = nested_structure_coder.encode_structure(specs)
+    (folder / "policy_specs.pbtxt").write_text(text_format.MessageToString(proto))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--official", type=Path, required=True, help="folder holding robotics_transformer/")
@@ -132,6 +163,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=HERE / "official_rollout.json")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=12)
+    parser.add_argument("--saved-model", type=Path, help="also write the network as a tf_agents-style SavedModel here")
     args = parser.parse_args()
     if os.environ.get("TF_USE_LEGACY_KERAS") != "1":
         parser.exit(2, f"{parser.prog}: error: set TF_USE_LEGACY_KERAS=1 (the official code is Keras 2)\n")
@@ -167,6 +199,9 @@ def main() -> None:
     path = root.write(str(args.checkpoint))
     written = tf.train.list_variables(path)
     print(f"wrote {path}: {len(written)} tensors; {len(statistics)} batch-norm statistics measured")
+    if args.saved_model:
+        save_policy_like(tf, net, args.saved_model)
+        print(f"wrote the SavedModel {args.saved_model}")
 
     state, steps = initial_state(tf, net), []
     for t in range(args.steps):
