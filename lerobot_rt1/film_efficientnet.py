@@ -27,6 +27,7 @@ from torchvision.ops.misc import Conv2dNormActivation
 from lerobot_rt1.configuration_rt1 import IMAGENET_MEAN, IMAGENET_STD, PADDING_MODES
 from lerobot_rt1.film import FiLM
 
+
 def depthwise_tap_grad() -> bool:
     """Whether new encoders sum their stride-1 depthwise weight gradients tap by tap on the CPU (the default);
     ``LEROBOT_RT1_DEPTHWISE_TAP_GRAD=0`` in the environment when an encoder is built leaves them to oneDNN,

@@ -18,7 +18,8 @@ class FrameHistory:
     An episode's first frame fills the whole history, as LeRobot's dataset pads the start of an episode
     (it clamps indices before the episode to its first frame); with ``grow=True`` the window instead holds
     only the frames seen so far (1, 2, ... up to T: the official network's start from its zero state, where
-    no token attends to a frame slot not yet written). A batch of another size starts a new history. The autoregressive ablation also keeps its past action tokens and which of them are padding.
+    no token attends to a frame slot not yet written). A batch of another size starts a new history.
+    The autoregressive ablation also keeps its past action tokens and which of them are padding.
     """
 
     def __init__(self, length: int, stride: int = 1, grow: bool = False):

@@ -107,7 +107,8 @@ class Block(nn.Module):
 class Transformer(nn.Module):
     """Tokens (B, L, E) -> logits (B, L, vocab_size).
 
-    Every input token goes through one Linear(E, D) (E = ``token_dim``, D unless given) and gets a learned absolute position embedding
+    Every input token goes through one Linear(E, D) (E = ``token_dim``, D unless given) and gets a
+    learned absolute position embedding
     (the official ``Dense`` of a one-hot position, i.e. a table of ``max_len`` rows); no final
     LayerNorm before the output head, as in the official code.
     """

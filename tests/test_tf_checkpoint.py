@@ -71,7 +71,7 @@ def test_errors_name_the_file(tmp_path):
 def test_reads_a_savedmodel_tensorflow_wrote():
     """A SavedModel laid out as tf_agents' PolicySaver writes one (variables ``model_variables/N``): each
     variable named by its path below the network through the object graph, Keras' aliases skipped."""
-    from lerobot_rt1.convert_tf import _savedmodel_alias, _is_network, open_official, spec_bounds
+    from lerobot_rt1.convert_tf import _is_network, _savedmodel_alias, open_official, spec_bounds
 
     folder = FIXTURES / "tf_savedmodel/small"
     expected = dict(np.load(FIXTURES / "tf_savedmodel/expected.npz"))

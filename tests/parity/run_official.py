@@ -140,7 +140,8 @@ def save_policy_like(tf, net, folder: Path) -> None:
     saved.model_variables = list(net.variables)
     saved.train_step = tf.Variable(0, dtype=tf.int64)
     saved._all_assets = [reference("_actor_network", net)]
-    observation_spec = {name: tf.TensorSpec((1, *spec.shape), spec.dtype) for name, spec in net._input_tensor_spec.items()}
+    observation_spec = {name: tf.TensorSpec((1, *spec.shape), spec.dtype)
+                        for name, spec in net._input_tensor_spec.items()}
 
     @tf.function(input_signature=[observation_spec])
     def action(observation):
@@ -150,7 +151,8 @@ def save_policy_like(tf, net, folder: Path) -> None:
     saved.action = action
     tf.saved_model.save(saved, str(folder))
     trajectory = collections.namedtuple("Trajectory", ["observation", "action"])
-    specs = {"collect_data_spec": trajectory(dict(net._input_tensor_spec.items()), dict(net._output_tensor_spec.items())),
+    observations, actions = dict(net._input_tensor_spec.items()), dict(net._output_tensor_spec.items())
+    specs = {"collect_data_spec": trajectory(observations, actions),
              "policy_state_spec": dict(net.state_spec.items())}
     proto = nested_structure_coder.encode_structure(specs)
     (folder / "policy_specs.pbtxt").write_text(text_format.MessageToString(proto))

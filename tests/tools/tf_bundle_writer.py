@@ -64,7 +64,8 @@ def write_bundle(prefix: str | Path, tensors: dict[str, np.ndarray], object_grap
                 raw, dtype, shape = _varint(len(object_graph)) + b"\x00" * 4 + object_graph, _DT_STRING, ()
             else:
                 array = np.array(tensors[keys[key]], order="C")
-                raw, dtype, shape = array.astype(array.dtype.newbyteorder("<")).tobytes(), _DTYPES[array.dtype], array.shape
+                raw = array.astype(array.dtype.newbyteorder("<")).tobytes()
+                dtype, shape = _DTYPES[array.dtype], array.shape
             data.write(raw)
             entries.append((key, _entry(dtype, shape, offset, len(raw))))
             offset += len(raw)
