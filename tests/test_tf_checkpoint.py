@@ -91,7 +91,8 @@ def test_reads_a_savedmodel_tensorflow_wrote():
 def test_the_released_savedmodel_and_spec():
     """rt1main's own SavedModel variables (its index: the same 732 network tensors as its tf.train.Checkpoint,
     as ``model_variables/N``) and its action spec; without ``git lfs pull`` the error says so."""
-    from lerobot_rt1.convert_tf import ACTION_SPEC, open_official, released_spec, spec_bounds
+    from lerobot_rt1.convert_tf import ACTION_SPEC, open_official, released_spec
+    from lerobot_rt1.tf_policy_specs import spec_bounds
 
     folder = FIXTURES / "rt1_savedmodel/rt1main"
     saved = read_index(folder / "variables/variables.index")
