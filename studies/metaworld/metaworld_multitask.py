@@ -17,8 +17,9 @@ policies and still reports what the others' finished runs hold, or, where their 
 3. `eval`: each policy, in each of its evaluation settings, per task, with `lerobot-eval`'s loop
    (`metaworld_eval.py`: the frames the policy was trained on, episodes capped at `--eval-max-steps`
    for every policy) on seeds that no demonstration used;
-4. `checks`: RT-1 given another task's instruction (language swap) and RT-1 on its demonstrations' own
-   seeds against unseen ones, two tasks each;
+4. `checks`: RT-1 given another task's instruction (language swap), RT-1 on its demonstrations' own
+   seeds against unseen ones, two tasks each, and RT-1 told a paraphrase of a task's instruction that no
+   training frame carried, against its own wording (`--paraphrase TASK=TEXT`);
 5. `scaling`: RT-1 on one task from 10 / 25 / 50 / 100 demonstrations at a fixed number of steps
    (`--scaling-only` runs this stage alone, with no MT10 recording, and adds it to the existing results).
 
@@ -352,6 +353,29 @@ def group_success(evals: dict, groups: dict[str, list[str]]) -> dict:
     return {"groups": per_group, "group_mean": group_mean}
 
 
+def group_frame_sheets(frames: Path, run: str, groups: dict[str, list[str]], evals: dict) -> None:
+    """``frames/<run>_group_<group>.jpg`` for each difficulty group whose tasks are all evaluated: each task's
+    frame sheet (``<run>_<task>.jpg``: first and last frame of every episode) as one row, labelled with the
+    task and its success."""
+    from PIL import Image, ImageDraw
+
+    for group, members in groups.items():
+        sheets = [frames / f"{run}_{task}.jpg" for task in members]
+        if not all(task in evals for task in members) or not all(sheet.exists() for sheet in sheets):
+            continue
+        rows = [Image.open(sheet).convert("RGB") for sheet in sheets]
+        label_w = 230
+        out = Image.new("RGB", (label_w + max(r.width for r in rows), sum(r.height for r in rows)), "white")
+        draw, y = ImageDraw.Draw(out), 0
+        for task, row in zip(members, rows, strict=True):
+            out.paste(row, (label_w, y))
+            e = evals[task]
+            draw.text((6, y + row.height // 2 - 12), f"{task}\n{round(e['success'] * e['episodes'])}/{e['episodes']}",
+                      fill="black")
+            y += row.height
+        out.save(frames / f"{run}_group_{group}.jpg", quality=80)
+
+
 def columns(results: dict) -> list[tuple[str, str, str]]:
     """(policy, setting, label) of every policy setting in ``results``, in POLICIES order."""
     out = []
@@ -412,6 +436,10 @@ def write_results(results: dict, results_dir: Path) -> None:
         lines += ["", f"Language swap, RT-1 in `{check['env_task']}`: its own instruction "
                   f"{check['right']['success']:.0%}, the instruction of `{check['wrong_task']}` "
                   f"{check['wrong']['success']:.0%} ({len(check['right']['seeds'])} unseen seeds)."]
+    for check in results.get("paraphrase", []):
+        lines += ["", f"Paraphrase, RT-1 in `{check['task']}`: its own instruction \"{check['own']['instruction']}\" "
+                  f"{check['own']['success']:.0%}, told \"{check['paraphrase']['instruction']}\" (never in training) "
+                  f"{check['paraphrase']['success']:.0%} ({len(check['own']['seeds'])} unseen seeds)."]
     for check in results.get("seen_vs_unseen", []):
         lines += ["", f"Seen vs unseen, RT-1 in `{check['task']}`: the demonstrations' own seeds "
                   f"{check['seen']['success']:.0%}, unseen seeds {check['unseen']['success']:.0%}."]
@@ -518,7 +546,8 @@ def keep_reported(results: dict, previous: dict) -> None:
     results["policies"].update(previous.get("policies", {}))
     for stage in ("train", "eval"):
         results["wall_s"][stage].update(previous.get("wall_s", {}).get(stage, {}))
-    results.update({k: previous[k] for k in ("language_swap", "seen_vs_unseen", "act_full_frames", "scaling")
+    results.update({k: previous[k] for k in ("language_swap", "seen_vs_unseen", "paraphrase", "act_full_frames",
+                                             "scaling")
                     if k in previous})
 
 
@@ -558,6 +587,9 @@ def main() -> None:
                         default=["drawer-open-v3:drawer-close-v3", "window-open-v3:window-close-v3"],
                         help="ENV_TASK:OTHER_TASK pairs: RT-1 in ENV_TASK told OTHER_TASK's instruction")
     parser.add_argument("--seen", nargs="*", default=["reach-v3", "push-v3"], help="tasks of the seen/unseen check")
+    parser.add_argument("--paraphrase", nargs="*", default=[], metavar="TASK=TEXT",
+                        help="RT-1 in TASK told TEXT, a rewording of its instruction never seen in training, "
+                             "against its own instruction (same unseen seeds)")
     parser.add_argument("--act-check", default="button-press-topdown-v3",
                         help="task where ACT is also evaluated on full 480x480 frames (empty: skip)")
     parser.add_argument("--scaling-task", default="reach-v3")
@@ -583,6 +615,11 @@ def main() -> None:
                          f"or a set: {list(TASK_SETS)}")
     if args.act_check and args.act_check not in tasks:
         raise SystemExit(f"{ERROR}--act-check {args.act_check} is not one of the tasks {tasks}")
+    paraphrases = [tuple(item.split("=", 1)) for item in args.paraphrase]
+    for item, pair in zip(args.paraphrase, paraphrases, strict=True):
+        if len(pair) != 2 or pair[0] not in tasks or not pair[1].strip() or pair[1] == TASK_DESCRIPTIONS[pair[0]]:
+            raise SystemExit(f"{ERROR}--paraphrase {item!r}: expected TASK=TEXT with TASK one of the tasks and TEXT "
+                             "another wording than its own instruction")
     if args.scaling_only:
         previous = args.results / "results.json"
         if not previous.exists():
@@ -655,6 +692,7 @@ def main() -> None:
                 results["wall_s"]["eval"][f"{name}/{setting}"] = round(sum(e["wall_s"] for e in evals.values()), 1)
                 shutil.copy(run / "eval_info.json", args.results / f"eval/{name}_{setting}_{task}.json")
                 first_and_last_frames(run / "videos", args.results / f"frames/{name}_{setting}_{task}.jpg", size=100)
+                group_frame_sheets(args.results / "frames", f"{name}_{setting}", difficulty_groups(tasks), evals)
                 write_results(results, args.results)
     if args.until == "eval":
         return
@@ -662,7 +700,7 @@ def main() -> None:
     rt1_here = "rt1" in args.policies or trained_steps(args.out / "rt1") == args.steps
     if "rt1" in results["policies"] and rt1_here:  # (else the checks stay as reported earlier)
         run_rt1 = "rt1" in args.policies
-        results["language_swap"], results["seen_vs_unseen"] = [], []
+        results["language_swap"], results["seen_vs_unseen"], results["paraphrase"] = [], [], []
         unseen = list(range(EVAL_SEED, EVAL_SEED + args.eval_episodes))
         checks = args.out / f"checks_{args.steps}"
         for pair in args.swap:
@@ -683,6 +721,14 @@ def main() -> None:
                          for kind, seeds in (("seen", seen_seeds), ("unseen", unseen)))
             if seen and new:
                 results["seen_vs_unseen"].append({"task": task, "seen": seen, "unseen": new})
+                write_results(results, args.results)
+        for task, text in paraphrases:
+            own, reworded = (closed_loop(checkpoint("rt1"), task, instruction, unseen, args.eval_max_steps, args.size,
+                                         checks / f"{task}_{kind}.json", run=run_rt1, crop=args.crop,
+                                         render=args.render)
+                             for kind, instruction in (("own_words", TASK_DESCRIPTIONS[task]), ("paraphrase", text)))
+            if own and reworded:
+                results["paraphrase"].append({"task": task, "own": own, "paraphrase": reworded})
                 write_results(results, args.results)
     act_here = "act" in args.policies or trained_steps(args.out / "act") == args.steps
     if "act" in results["policies"] and act_here and args.act_check:

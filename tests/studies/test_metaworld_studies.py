@@ -39,7 +39,7 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     # every stage of the MT10 study but data scaling (record, train RT-1 / ACT / Diffusion, evaluate each
     # setting, the checks), CI-sized; then a second run reuses every stage instead of redoing it
     args = [f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", *MW_SMOKE, "--swap", "reach-v3:push-v3",
-            "--seen", "reach-v3", "--scaling-demos"]
+            "--seen", "reach-v3", "--paraphrase", "reach-v3=move the gripper to the goal", "--scaling-demos"]
     run("metaworld_multitask.py", *args)
     results = json.loads((tmp_path / "res/results.json").read_text())
     assert results["recording"]["tasks"]["reach-v3"]["episodes"] == 2
@@ -63,6 +63,11 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     assert ended["seed"] == 10_000 and ended["along_ray_m"] <= ended["distance_m"] >= ended["across_ray_m"]
     assert abs(ended["along_ray_m"] ** 2 + ended["across_ray_m"] ** 2 - ended["distance_m"] ** 2) < 1e-3
     assert "along the camera ray" in table or ended["success"]
+    [paraphrase] = results["paraphrase"]
+    assert paraphrase["task"] == "reach-v3" and paraphrase["own"]["instruction"] == "Reach a goal position"
+    assert paraphrase["paraphrase"]["instruction"] == "move the gripper to the goal"
+    assert paraphrase["own"]["seeds"] == paraphrase["paraphrase"]["seeds"] == [10_000]
+    assert 'told "move the gripper to the goal" (never in training)' in table
     full = results["act_full_frames"]
     assert full["task"] == "reach-v3" and full["episodes"] == 1 and "480x480 frames" in table
     assert "scaling" not in results and "Data scaling" not in table  # no --scaling-demos: no scaling stage
@@ -311,3 +316,20 @@ def test_mt50_is_scored_by_difficulty_group_as_published(tmp_path):
     assert '| **mean of the group means (published "Avg")** | | | **25%** |' in table
     written = json.loads((tmp_path / "res/results.json").read_text())
     assert written["policies"]["rt1"]["group_success"]["default"]["group_mean"] == 0.25
+
+
+def test_group_frame_sheets(tmp_path):
+    """One sheet per difficulty group once all its tasks are evaluated: each task's frame sheet as a row."""
+    from metaworld_multitask import group_frame_sheets
+    from PIL import Image
+
+    groups = {"easy": ["reach-v3", "push-v3"], "hard": ["assembly-v3"]}
+    for i, task in enumerate(["reach-v3", "push-v3", "assembly-v3"]):
+        Image.new("RGB", (300, 200), (60 * i, 80, 120)).save(tmp_path / f"rt1_default_{task}.jpg")
+    evals = {"reach-v3": {"success": 1.0, "episodes": 10}, "push-v3": {"success": 0.3, "episodes": 10}}
+    group_frame_sheets(tmp_path, "rt1_default", groups, evals)
+    sheet = Image.open(tmp_path / "rt1_default_group_easy.jpg")
+    assert sheet.size == (230 + 300, 400)
+    assert not (tmp_path / "rt1_default_group_hard.jpg").exists()  # assembly-v3 not evaluated yet
+    top, bottom = sheet.getpixel((230 + 150, 100)), sheet.getpixel((230 + 150, 300))
+    assert abs(top[0] - 0) < 12 and abs(bottom[0] - 60) < 12  # rows in the group's order
