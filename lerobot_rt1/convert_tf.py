@@ -61,6 +61,7 @@ ACTION_NAMES = [f"{name}.{i}" if size > 1 else name for name, (size, _, _) in AC
 ACTION_ORDER = ("terminate_episode", "world_vector", "rotation_delta", "gripper_closedness_action",
                 "base_displacement_vertical_rotation", "base_displacement_vector")
 KERAS_BATCH_NORM_EPS = 1e-3
+RT1_CONTROL_HZ = 3.0  # the released policies' control rate and their data's fps (consecutive history frames)
 
 
 def action_dims(name: str) -> list[int]:
@@ -139,6 +140,7 @@ def official_config(shapes: dict[str, tuple[int, ...]], normalization: tuple[np.
         normalization_mapping={"VISUAL": NormalizationMode.IDENTITY, "STATE": NormalizationMode.MIN_MAX,
                                "ACTION": NormalizationMode.MIN_MAX},
         n_obs_steps=positions // (image_tokens + action_dim),
+        dataset_fps=RT1_CONTROL_HZ,
         history_warmup="grow",
         instruction_key=INSTRUCTION,
         instruction_embedder="tfhub",
