@@ -104,3 +104,17 @@ def test_layouts_on_values():
     torch.testing.assert_close(out["model.transformer.position.weight"][17], torch.from_numpy(dense))
     policy.load_state_dict(out, strict=False)  # every converted tensor fits the module it is meant for
     assert set(out) == {k for k in state if not k.endswith("num_batches_tracked")}
+
+
+def test_a_checkpoint_with_512_bins_maps():
+    """RT-1-X's 512 action bins (its index's head): the converter reads the bin count from the checkpoint."""
+    from lerobot_rt1.convert_tf import official_config
+
+    shapes = {k: e.shape for k, e in read_index(INDEXES / "rt1main.index").items()}
+    head = NET + "_transformer/_output_tokens/"
+    shapes[head + "kernel"], shapes[head + "bias"] = (512, 512), (512,)
+    config = official_config(shapes, (np.zeros(3), np.ones(3)))
+    assert config.num_bins == 512
+    policy = RT1Policy(config, backbone_weights=False)
+    check_shapes(weight_map(policy.model), shapes, policy.state_dict())
+    assert policy.model.transformer.head.weight.shape == (512, 512)
