@@ -313,8 +313,9 @@ class RT1Policy(PreTrainedPolicy):
                 )
             raise KeyError(
                 f"This RT-1 takes its instruction as a precomputed {EMBEDDING_DIM}-d vector `{key}` "
-                "(instruction_key), missing from the batch. Give it, or let the preprocessor embed `task` with "
-                "--policy.instruction_embedder=tfhub --policy.instruction_embedder_path=<TF-Hub folder>."
+                "(instruction_key), missing from the batch. Give it, or let the preprocessor embed `task` with a "
+                "TF-Hub sentence encoder (instruction_embedder='tfhub' and instruction_embedder_path; a converted "
+                "Google checkpoint: `python -m lerobot_rt1.convert_tf ... --instruction-embedder-path DIR`)."
             )
         instruction = batch[key]
         if instruction.dim() == 1:  # one unbatched embedding (custom keys are not batched by LeRobot)

@@ -151,5 +151,5 @@ def test_a_task_string_without_an_embedder_folder_is_a_clear_error():
     with pytest.raises(ValueError, match="instruction-embedder-path"):
         preprocessor({CAM: torch.rand(3, 48, 64), "task": "pick the coke can"})
     policy = RT1Policy(_vector_policy())
-    with pytest.raises(KeyError, match="instruction_embedder_path"):
+    with pytest.raises(KeyError, match="instruction-embedder-path DIR"):
         policy.select_action({CAM: torch.rand(1, 3, 48, 64)})
