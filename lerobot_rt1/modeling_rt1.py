@@ -19,6 +19,7 @@ import contextlib
 import dataclasses
 import logging
 import os
+from functools import cache
 from pathlib import Path
 
 import safetensors
@@ -196,11 +197,13 @@ def _say_if_saved_by_an_earlier_version(checkpoint: str | Path) -> None:
                         "%s` once.", checkpoint, checkpoint)
 
 
-def _embedded(text: str, config: RT1Config) -> Tensor:
-    """The (512,) embedding of one instruction by the policy's embedder (cached by the embedder)."""
+@cache
+def _embedded(text: str, kind: str, path: str | None) -> Tensor:
+    """The (512,) embedding of one instruction by the embedder ``kind`` (``path``: its folder), computed once
+    per process (a rollout without language asks for it at every step)."""
     from lerobot_rt1.instruction_embedding import shared_embedder
 
-    return shared_embedder(config.instruction_embedder, config.instruction_embedder_path)([text])[0]
+    return shared_embedder(kind, path)([text])[0]
 
 
 class RT1Policy(PreTrainedPolicy):
@@ -351,7 +354,7 @@ class RT1Policy(PreTrainedPolicy):
                 "--task=\"...\" (lerobot-rollout, the robot client).")
         if text is None:
             text = self.config.dataset_tasks[0] if self.config.dataset_tasks else ""
-        return _embedded(text, self.config)
+        return _embedded(text, self.config.instruction_embedder, self.config.instruction_embedder_path)
 
     def _window(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         keys = [*self.config.image_features, ACTION_TOKENS] + ([OBS_STATE] if self.config.use_state else [])
