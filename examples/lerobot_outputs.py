@@ -14,14 +14,15 @@ from pathlib import Path
 from scheduling import lerobot_command
 
 
-def cli(name: str, *args: str, log: Path, echo: bool = False) -> float:
-    """Run a LeRobot command line (``lerobot_command``), its output going to ``log`` (and to this terminal
-    with ``echo``); returns its wall time. A failure ends the script with the end of the log."""
+def cli(name: str, *args: str, log: Path, echo: bool = False, env: dict | None = None) -> float:
+    """Run a LeRobot command line (``lerobot_command``, in environment ``env``; default: this process's), its
+    output going to ``log`` (and to this terminal with ``echo``); returns its wall time. A failure ends the
+    script with the end of the log."""
     start = time.time()
     if not echo:  # (with echo, lerobot_command prints it)
         print("$ " + " ".join([name, *args]), flush=True)
     try:
-        lerobot_command(name, *args, log=log, echo=echo)
+        lerobot_command(name, *args, log=log, echo=echo, env=env)
     except subprocess.CalledProcessError as e:
         raise SystemExit(f"{name} failed; see {log}:\n{e.output[-3000:]}") from None
     return time.time() - start

@@ -36,6 +36,7 @@ import shutil
 import statistics
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -196,7 +197,7 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
 
 def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: int, size: int | None,
              setting: list[str], run: bool = True, crop: list[int] | None = None,
-             render: str = "lerobot", first_seed: int = EVAL_SEED) -> dict | None:
+             render: str = "lerobot", first_seed: int = EVAL_SEED, jobs: int = 1) -> dict | None:
     """Success of ``checkpoint`` in ``task`` over ``episodes`` episodes (seeds ``first_seed``, ``first_seed`` + 1,
     ...),
     the policy fed frames resized to ``size`` (None: MetaWorld's 480x480, as plain ``lerobot-eval``) from
@@ -209,9 +210,11 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: i
     ``out_from<first seed>`` and the episodes join in seed order (one of more episodes than asked is an
     error). An evaluation of another training step of the checkpoint (a run continued to a longer
     schedule) is done again. ``run=False`` only reads a finished evaluation (None when there is none).
+    ``jobs`` > 1: this is one of that many evaluations running at once, so it gets that share of the
+    cores' threads (``job_threads``).
     """
     step = checkpoint_step(checkpoint)
-    successes, max_rewards, wall_s, part, first = [], [], 0.0, out, first_seed
+    successes, max_rewards, wall_s, part, first, at_once = [], [], 0.0, out, first_seed, 1
     while len(successes) < episodes:
         info_file = part / "eval_info.json"
         # (a part written before evaluations recorded their step counts as of this one)
@@ -230,8 +233,10 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: i
             cli("python", str(EXAMPLES / "metaworld_eval.py"), *resize, *RENDERS[render],
                 f"--max-episode-steps={max_steps}", f"--policy.path={checkpoint}", "--policy.device=cpu", *setting,
                 "--env.type=metaworld", f"--env.task={task}", f"--eval.n_episodes={episodes - len(successes)}",
-                "--eval.batch_size=1", f"--seed={first}", f"--output_dir={part}", log=part.parent / f"{part.name}.log")
-            (part / "wall_s.json").write_text(json.dumps({"wall_s": round(time.time() - start, 1), "train_step": step}))
+                "--eval.batch_size=1", f"--seed={first}", f"--output_dir={part}", log=part.parent / f"{part.name}.log",
+                env=job_threads(jobs))
+            (part / "wall_s.json").write_text(json.dumps({"wall_s": round(time.time() - start, 1), "train_step": step,
+                                                          "jobs": jobs}))
         info = json.loads(info_file.read_text())
         done = [bool(s) for task_info in info["per_task"] for s in task_info["metrics"]["successes"]]
         if len(successes) + len(done) > episodes:
@@ -240,12 +245,27 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: i
                              "--out")
         successes += done
         max_rewards += [round(float(r), 3) for t in info["per_task"] for r in t["metrics"]["max_rewards"]]
-        wall_s += json.loads((part / "wall_s.json").read_text())["wall_s"]
+        timing = json.loads((part / "wall_s.json").read_text())
+        wall_s += timing["wall_s"]
+        at_once = max(at_once, timing.get("jobs", 1))
         first = first_seed + len(successes)
         part = out.parent / f"{out.name}_from{first}"
     return {"success": sum(successes) / len(successes), "episodes": len(successes),
             "seeds": list(range(first_seed, first_seed + len(successes))), "successes": successes,
-            "max_rewards": max_rewards, "max_steps": max_steps, "wall_s": round(wall_s, 1), "train_step": step}
+            "max_rewards": max_rewards, "max_steps": max_steps, "wall_s": round(wall_s, 1), "train_step": step,
+            "jobs": at_once}
+
+
+def job_threads(jobs: int) -> dict | None:
+    """The environment of one of ``jobs`` evaluations run at once: each gets its share of this process's
+    cores for PyTorch's and OpenMP's threads and for Mesa's software renderer (llvmpipe, MuJoCo's EGL
+    without a GPU); None for one evaluation alone (this process's environment, every thread)."""
+    if jobs == 1:
+        return None
+    import os
+
+    share = str(max(1, len(os.sched_getaffinity(0)) // jobs))
+    return {**os.environ, "OMP_NUM_THREADS": share, "MKL_NUM_THREADS": share, "LP_NUM_THREADS": share}
 
 
 def recorded_render(recording: dict) -> str:
@@ -673,11 +693,15 @@ def write_results(results: dict, results_dir: Path) -> None:
         done = len(results["policies"].get(name, {}).get("eval", {}).get(setting, {}))
         return f" ({done} of {len(tasks)} tasks so far)" if done < len(tasks) else ""
 
+    def at_once(name: str, setting: str) -> str:  # --eval-jobs: the tasks' walls overlap
+        jobs = max((e.get("jobs", 1) for e in results["policies"][name]["eval"].get(setting, {}).values()), default=1)
+        return f" (the sum of the tasks' evaluations, up to {jobs} at a time)" if jobs > 1 else ""
+
     walls = results["wall_s"]
     parts = [f"recording {walls['record'] / 60:.1f} min"] + [
         f"{POLICIES[n]['label']} training {w / 60:.1f} min" for n, w in walls.get("train", {}).items()] + [
-        f"{label} evaluation {walls['eval'][f'{n}/{s}'] / 60:.1f} min{so_far(n, s)}" for n, s, label in cols
-        if f"{n}/{s}" in walls.get("eval", {})]
+        f"{label} evaluation {walls['eval'][f'{n}/{s}'] / 60:.1f} min{at_once(n, s)}{so_far(n, s)}"
+        for n, s, label in cols if f"{n}/{s}" in walls.get("eval", {})]
     lines += ["", f"Training: {results['steps']} steps, batch {results['batch_size']}, seed {results['seed']}. "
               "Wall time (2 CPU cores): " + ", ".join(parts) + "."]
     (results_dir / "results.md").write_text("\n".join(lines) + "\n")
@@ -791,6 +815,10 @@ def main() -> None:
                         help="evaluate only the tasks of these difficulty groups (easy, medium, hard, very_hard), "
                              "to split the evaluation stage; the other tasks' finished evaluations are still "
                              "reported (default: every task)")
+    parser.add_argument("--eval-jobs", type=int, default=1,
+                        help="evaluations run at once, each in its own process with its share of the cores' "
+                             "threads (the seeds and episodes are the same; on a small machine, a few "
+                             "single-threaded evaluations keep the cores busier than one using them all)")
     parser.add_argument("--swap", nargs="*",
                         default=["drawer-open-v3:drawer-close-v3", "window-open-v3:window-close-v3"],
                         help="ENV_TASK:OTHER_TASK pairs: RT-1 in ENV_TASK told OTHER_TASK's instruction")
@@ -830,6 +858,8 @@ def main() -> None:
     if args.act_check and args.act_check not in tasks:
         raise SystemExit(f"{ERROR}--act-check {args.act_check} is not one of the tasks {tasks}")
     evaluated = tasks_to_evaluate(tasks, args.eval_groups)
+    if args.eval_jobs < 1:
+        raise SystemExit(f"{ERROR}--eval-jobs {args.eval_jobs}: expected at least 1 evaluation at a time")
     paraphrases = [tuple(item.split("=", 1)) for item in args.paraphrase]
     for item, pair in zip(args.paraphrase, paraphrases, strict=True):
         if len(pair) != 2 or pair[0] not in tasks or not pair[1].strip() or pair[1] == TASK_DESCRIPTIONS[pair[0]]:
@@ -895,23 +925,31 @@ def main() -> None:
         return
 
     (args.results / "eval").mkdir(parents=True, exist_ok=True)
-    for name in results["policies"]:
-        for setting, overrides in POLICIES[name]["settings"].items():
-            evals = results["policies"][name]["eval"].setdefault(setting, {})
-            for task in tasks:
-                seeds = "" if args.eval_first_seed == EVAL_SEED else f"_seed{args.eval_first_seed}"
-                run = args.out / "eval" / f"{name}_{setting}_{args.steps}{seeds}" / task
-                result = evaluate(checkpoint(name), task, run, args.eval_episodes, args.eval_max_steps,
-                                  args.size, overrides, run=name in args.policies and task in evaluated, crop=args.crop,
-                                  render=args.render, first_seed=args.eval_first_seed)
+    seeds = "" if args.eval_first_seed == EVAL_SEED else f"_seed{args.eval_first_seed}"
+    runs = [(name, setting, overrides, task, args.out / "eval" / f"{name}_{setting}_{args.steps}{seeds}" / task)
+            for name in results["policies"] for setting, overrides in POLICIES[name]["settings"].items()
+            for task in tasks]
+    # --eval-jobs evaluations at once (each a process of its own); reported in this order as they finish
+    with ThreadPoolExecutor(max_workers=args.eval_jobs) as pool:
+        pending = [pool.submit(evaluate, checkpoint(name), task, run, args.eval_episodes, args.eval_max_steps,
+                               args.size, overrides, run=name in args.policies and task in evaluated, crop=args.crop,
+                               render=args.render, first_seed=args.eval_first_seed, jobs=args.eval_jobs)
+                   for name, setting, overrides, task, run in runs]
+        try:
+            for (name, setting, _, task, run), future in zip(runs, pending, strict=True):
+                result = future.result()
                 if result is None:
                     continue
+                evals = results["policies"][name]["eval"].setdefault(setting, {})
                 evals[task] = result
                 results["wall_s"]["eval"][f"{name}/{setting}"] = round(sum(e["wall_s"] for e in evals.values()), 1)
                 shutil.copy(run / "eval_info.json", args.results / f"eval/{name}_{setting}_{task}.json")
                 first_and_last_frames(run / "videos", args.results / f"frames/{name}_{setting}_{task}.jpg", size=100)
                 group_frame_sheets(args.results / "frames", f"{name}_{setting}", difficulty_groups(tasks), evals)
                 write_results(results, args.results)
+        finally:  # a failed evaluation ends the stage: the ones not started yet never start
+            for future in pending:
+                future.cancel()
     if args.until == "eval" or evaluated != set(tasks):  # (the checks follow the whole evaluation)
         return
 

@@ -40,7 +40,7 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     # setting, the checks), CI-sized; then a second run reuses every stage instead of redoing it
     args = [f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", *MW_SMOKE, "--swap", "reach-v3:push-v3",
             "--seen", "reach-v3", "--paraphrase", "reach-v3=move the gripper to the goal", "--heldout-demos=1",
-            "--heldout-frames=3", "--fit-every=2", "--scaling-demos"]
+            "--heldout-frames=3", "--fit-every=2", "--eval-jobs=2", "--scaling-demos"]
     run("metaworld_multitask.py", *args)
     results = json.loads((tmp_path / "res/results.json").read_text())
     assert results["recording"]["tasks"]["reach-v3"]["episodes"] == 2
@@ -51,7 +51,7 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
         assert list(entry["eval"]) == settings and len(entry["loss_curve"]) >= 1
         for setting in settings:
             e = entry["eval"][setting]["reach-v3"]
-            assert e["episodes"] == 1 and e["seeds"] == [10_000] and e["max_steps"] == 4
+            assert e["episodes"] == 1 and e["seeds"] == [10_000] and e["max_steps"] == 4 and e["jobs"] == 2
             assert entry["mean_success"][setting] == e["success"]
             assert (tmp_path / f"res/frames/{name}_{setting}_reach-v3.jpg").stat().st_size > 1000
     table = (tmp_path / "res/results.md").read_text()
@@ -78,7 +78,7 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     assert full["task"] == "reach-v3" and full["episodes"] == 1 and "480x480 frames" in table
     assert "scaling" not in results and "Data scaling" not in table  # no --scaling-demos: no scaling stage
     assert "| reach-v3 | Reach a goal position |" in table and "ACT (ensemble)" in table and "Diffusion (n2)" in table
-    assert "capped at 4 steps" in table
+    assert "capped at 4 steps" in table and "evaluations, up to 2 at a time" in table
     assert (tmp_path / "res/results.png").stat().st_size > 10_000
     again = study_in_process(monkeypatch, capsys, *args)
     assert "$ " not in again  # all cached: no command line started
@@ -356,6 +356,19 @@ def test_evaluation_split_by_difficulty_group():
     with pytest.raises(SystemExit, match="here none") as error:
         tasks_to_evaluate(["reach-v3", "push-v3"], ["easy"])  # MT10 holds no whole group
     assert "\n" not in str(error.value)
+
+
+def test_evaluations_at_once_share_the_cores(monkeypatch):
+    """``--eval-jobs N``: each of N evaluations at once gets its share of the cores' threads (at least one),
+    for PyTorch and for Mesa's software renderer; one alone keeps this process's environment."""
+    from metaworld_multitask import job_threads
+
+    assert job_threads(1) is None
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3})
+    two, eight = job_threads(2), job_threads(8)
+    assert {k: two[k] for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS")} == dict.fromkeys(
+        ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS"), "2")
+    assert eight["OMP_NUM_THREADS"] == eight["LP_NUM_THREADS"] == "1" and two["PATH"] == os.environ["PATH"]
 
 
 def test_heldout_frames_and_rank_correlation():
