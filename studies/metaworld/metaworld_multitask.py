@@ -706,7 +706,13 @@ def write_results(results: dict, results_dir: Path) -> None:
               "Wall time (2 CPU cores): " + ", ".join(parts) + "."]
     (results_dir / "results.md").write_text("\n".join(lines) + "\n")
 
-    fig, axes = plt.subplots(1, 3, figsize=(17, 4.2), gridspec_kw={"width_ratios": [3, 1.2, 1]})
+    # per task, then the training loss, then (where that stage ran) data scaling; fifty tasks get a wider
+    # panel, upright names and their difficulty groups marked
+    scaled = bool(scaling and scaling["runs"])
+    many = len(tasks) > 12
+    ratios = [7 if many else 3, 1.2] + ([1] if scaled else [])
+    fig, axes = plt.subplots(1, len(ratios), figsize=(sum(ratios) * 17 / 5.2, 5.2 if many else 4.2),
+                             gridspec_kw={"width_ratios": ratios})
     width = 0.8 / max(len(cols), 1)
     for k, (name, setting, label) in enumerate(cols):  # a column keeps its slot and colour while others run
         evals = results["policies"][name]["eval"].get(setting, {})
@@ -714,12 +720,27 @@ def write_results(results: dict, results_dir: Path) -> None:
             continue
         xs = [i + (k - (len(cols) - 1) / 2) * width for i, t in enumerate(tasks) if t in evals]
         axes[0].bar(xs, [evals[t]["success"] for t in tasks if t in evals], width, label=label, color=f"C{k}")
-    axes[0].set_xticks(range(len(tasks)), [t.removesuffix("-v3") for t in tasks], rotation=25, ha="right")
-    axes[0].set_ylim(0, 1.05)
+    names = [t.removesuffix("-v3") for t in tasks]
+    if many:
+        axes[0].set_xticks(range(len(tasks)), names, rotation=90, fontsize=8)
+    else:
+        axes[0].set_xticks(range(len(tasks)), names, rotation=25, ha="right")
+    axes[0].set_xlim(-0.6, len(tasks) - 0.4)
+    if groups and many:
+        first = 0
+        for group, members in groups.items():
+            last = first + len(members)
+            if first:
+                axes[0].axvline(first - 0.5, color="0.5", lw=0.8, ls=":")
+            axes[0].text((first + last - 1) / 2, 1.07, f"{group.replace('_', ' ')} ({len(members)})", ha="center",
+                         fontsize=9)
+            first = last
+    axes[0].set_ylim(0, 1.13 if groups and many else 1.05)
+    axes[0].set_yticks([0, 0.2, 0.4, 0.6, 0.8, 1.0])
     axes[0].set_ylabel("success rate")
     if axes[0].containers:
-        axes[0].legend(fontsize=8, ncol=len(axes[0].containers))
-    axes[0].set_title("success per task (lerobot-eval loop, unseen seeds)")
+        axes[0].legend(fontsize=8, ncol=len(axes[0].containers), loc="lower right" if many else "best")
+    axes[0].set_title("success per task (lerobot-eval loop, unseen seeds)", pad=18 if groups and many else 6)
     for name, entry in results["policies"].items():
         if entry["loss_curve"]:
             spec = POLICIES[name]
@@ -729,7 +750,7 @@ def write_results(results: dict, results_dir: Path) -> None:
     if axes[1].lines:
         axes[1].legend(fontsize=8)
     axes[1].set_title("training loss")
-    if scaling and scaling["runs"]:
+    if scaled:
         points = sorted((int(n), r["success"], r["episodes"]) for n, r in scaling["runs"].items())
         demos, rates, episodes = zip(*points, strict=True)
         stderr = [(p * (1 - p) / e) ** 0.5 for p, e in zip(rates, episodes, strict=True)]  # binomial
@@ -737,9 +758,9 @@ def write_results(results: dict, results_dir: Path) -> None:
         axes[2].set_xscale("log")
         axes[2].minorticks_off()
         axes[2].set_xticks(demos, [str(n) for n in demos])
-    axes[2].set_ylim(0, 1.05)
-    axes[2].set_xlabel("demonstrations")
-    axes[2].set_title(f"RT-1 data scaling ({scaling['task'] + ', ±1 s.e.' if scaling else 'not run yet'})")
+        axes[2].set_ylim(0, 1.05)
+        axes[2].set_xlabel("demonstrations")
+        axes[2].set_title(f"RT-1 data scaling ({scaling['task']}, ±1 s.e.)")
     fig.tight_layout()
     fig.savefig(results_dir / "results.png", dpi=100)
     plt.close(fig)

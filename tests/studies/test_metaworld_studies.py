@@ -339,6 +339,10 @@ def test_mt50_is_scored_by_difficulty_group_as_published(tmp_path):
     assert "bin-picking 0/10 (5.0 vs -; -)" in short  # 0.5..9.5: median 5; none solved
     written = json.loads((tmp_path / "res/results.json").read_text())
     assert written["policies"]["rt1"]["group_success"]["default"]["group_mean"] == pytest.approx(0.2625)
+    from PIL import Image
+
+    with Image.open(tmp_path / "res/results.png") as plot:  # fifty tasks: a wider panel; no scaling panel
+        assert plot.width > 4.5 * plot.height  # (ten tasks and the scaling panel: ~4)
 
 
 def test_evaluation_split_by_difficulty_group():
