@@ -80,6 +80,12 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     assert "| reach-v3 | Reach a goal position |" in table and "ACT (ensemble)" in table and "Diffusion (n2)" in table
     assert "capped at 4 steps" in table and "evaluations, up to 2 at a time" in table
     assert (tmp_path / "res/results.png").stat().st_size > 10_000
+    # the timing of --eval-jobs: the same two evaluations each way (the same episodes), as JSON
+    timed = json.loads(run("time_eval_jobs.py", f"--checkpoint={tmp_path / 'mw/rt1/checkpoints/last/pretrained_model'}",
+                           "--tasks", "reach-v3", "push-v3", "--episodes=1", "--max-steps=2", "--size=64",
+                           f"--out={tmp_path / 'timed'}").splitlines()[-1])
+    assert list(timed["wall_s"]) == ["one_at_a_time", "one_at_a_time_with_a_share", "two_at_once"]
+    assert timed["same_episodes"] and timed["share_threads"] == max(1, timed["cores"] // 2)
     again = study_in_process(monkeypatch, capsys, *args)
     assert "$ " not in again  # all cached: no command line started
     only_rt1 = study_in_process(monkeypatch, capsys, *args, "--policies", "rt1")  # reports the others' cached runs
