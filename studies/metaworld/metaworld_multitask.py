@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import statistics
 import sys
@@ -199,9 +200,8 @@ def evaluate(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: i
              setting: list[str], run: bool = True, crop: list[int] | None = None,
              render: str = "lerobot", first_seed: int = EVAL_SEED, jobs: int = 1) -> dict | None:
     """Success of ``checkpoint`` in ``task`` over ``episodes`` episodes (seeds ``first_seed``, ``first_seed`` + 1,
-    ...),
-    the policy fed frames resized to ``size`` (None: MetaWorld's 480x480, as plain ``lerobot-eval``) from
-    the window ``crop`` of the frame (None: all of it), rendered as ``render`` (``RENDERS``).
+    ...), the policy fed frames resized to ``size`` (None: MetaWorld's 480x480, as plain ``lerobot-eval``)
+    from the window ``crop`` of the frame (None: all of it), rendered as ``render`` (``RENDERS``).
 
     ``metaworld_eval.py`` (LeRobot's evaluation loop), one env at a time (``--eval.batch_size=1``): a
     vectorised batch steps every env until the slowest episode ends, while one at a time each episode
@@ -262,8 +262,6 @@ def job_threads(jobs: int) -> dict | None:
     without a GPU); None for one evaluation alone (this process's environment, every thread)."""
     if jobs == 1:
         return None
-    import os
-
     share = str(max(1, len(os.sched_getaffinity(0)) // jobs))
     return {**os.environ, "OMP_NUM_THREADS": share, "MKL_NUM_THREADS": share, "LP_NUM_THREADS": share}
 
