@@ -5,7 +5,7 @@ on a 2-core machine), and two at once with that share each; prints JSON.
     MUJOCO_GL=egl python studies/metaworld/time_eval_jobs.py --checkpoint CKPT --tasks reach-v3 pick-place-v3
 
 Each way runs `metaworld_eval.py` (LeRobot's evaluation loop) on the same seeds, so each runs the same
-episodes (`same_episodes` checks it from their rewards); time it on an otherwise idle machine.
+episodes (`same_episodes` checks it from their successes and best rewards); time it on an otherwise idle machine.
 """
 
 from __future__ import annotations
@@ -14,27 +14,11 @@ import argparse
 import json
 import os
 import shutil
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-STUDY = Path(__file__).resolve().parent
-sys.path.insert(0, str(STUDY.parents[1] / "examples"))
-
-from lerobot_outputs import cli  # noqa: E402
-from metaworld_multitask import EXAMPLES, RENDERS, job_threads  # noqa: E402
-
-
-def evaluation(checkpoint: Path, task: str, out: Path, episodes: int, max_steps: int, size: int, render: str,
-               first_seed: int, env: dict | None) -> list[float]:
-    """One task's evaluation (as the study's, one env at a time); its episodes' summed rewards."""
-    cli("python", str(EXAMPLES / "metaworld_eval.py"), f"--observation-size={size}", *RENDERS[render],
-        f"--max-episode-steps={max_steps}", f"--policy.path={checkpoint}", "--policy.device=cpu",
-        "--env.type=metaworld", f"--env.task={task}", f"--eval.n_episodes={episodes}", "--eval.batch_size=1",
-        f"--seed={first_seed}", f"--output_dir={out}", log=out.parent / f"{out.name}.log", env=env)
-    info = json.loads((out / "eval_info.json").read_text())
-    return [round(r, 6) for t in info["per_task"] for r in t["metrics"]["sum_rewards"]]
+from metaworld_multitask import RENDERS, evaluate, job_threads
 
 
 def main() -> None:
@@ -54,21 +38,21 @@ def main() -> None:
     shutil.rmtree(args.out, ignore_errors=True)
     args.out.mkdir(parents=True)
 
-    def run(way: str, task_index: int, env: dict | None) -> list[float]:
+    def run(way: str, task_index: int, jobs: int) -> tuple:  # the study's evaluation; its episodes' outcomes
         task = args.tasks[task_index]
-        return evaluation(args.checkpoint, task, args.out / f"{way}_{task_index}_{task}", args.episodes,
-                          args.max_steps, args.size, args.render, args.first_seed, env)
+        e = evaluate(args.checkpoint, task, args.out / f"{way}_{task_index}_{task}", args.episodes, args.max_steps,
+                     args.size, [], render=args.render, first_seed=args.first_seed, jobs=jobs)
+        return e["successes"], e["max_rewards"]
 
-    walls, rewards, share = {}, {}, job_threads(2)
-    for way, jobs, env in (("one_at_a_time", 1, None), ("one_at_a_time_with_a_share", 1, share),
-                           ("two_at_once", 2, share)):
+    walls, outcomes = {}, {}
+    for way, at_once, jobs in (("one_at_a_time", 1, 1), ("one_at_a_time_with_a_share", 1, 2), ("two_at_once", 2, 2)):
         start = time.time()
-        with ThreadPoolExecutor(max_workers=jobs) as pool:
-            rewards[way] = list(pool.map(lambda i, way=way, env=env: run(way, i, env), range(2)))
+        with ThreadPoolExecutor(max_workers=at_once) as pool:
+            outcomes[way] = list(pool.map(lambda i, way=way, jobs=jobs: run(way, i, jobs), range(2)))
         walls[way] = round(time.time() - start, 1)
     print(json.dumps({"tasks": args.tasks, "episodes": args.episodes, "max_steps": args.max_steps,
-                      "cores": len(os.sched_getaffinity(0)), "share_threads": int(share["OMP_NUM_THREADS"]),
-                      "wall_s": walls, "same_episodes": len({json.dumps(r) for r in rewards.values()}) == 1,
+                      "cores": len(os.sched_getaffinity(0)), "share_threads": int(job_threads(2)["OMP_NUM_THREADS"]),
+                      "wall_s": walls, "same_episodes": len({json.dumps(o) for o in outcomes.values()}) == 1,
                       "speedup_two_at_once": round(walls["one_at_a_time"] / walls["two_at_once"], 2)}))
 
 
