@@ -525,6 +525,77 @@ def spearman(x: list[float], y: list[float]) -> float | None:
         return None
 
 
+def recorded_episode_tasks(recording: dict) -> list[str]:
+    """The task of each episode of a recording, in the order stored: task by task in the recording's order,
+    and, for a recording that extends another (``--extend-recording``), the extended recording's episodes
+    first, then the added ones, again task by task."""
+    before = recording.get("extends", {}).get("episodes", {})
+    tasks = recording["tasks"]
+    return ([t for t in tasks for _ in range(before.get(t, 0))]
+            + [t for t, v in tasks.items() for _ in range(v["episodes"] - before.get(t, 0))])
+
+
+def demonstration_grasps(dataset: Path, recording: dict) -> dict[str, float]:
+    """Per task, the fraction of its demonstrations in which the expert closes the gripper partway through:
+    a gripper command (``action[3]``) at or below 0 followed by one above 0. These are the tasks whose
+    expert picks up or grips an object at a moment it chooses; the others keep one gripper command
+    throughout (open, or closed to push with). Two tasks may share an instruction (push, push-back), so
+    episodes are matched to tasks by their stored order (``recorded_episode_tasks``), checked against
+    each episode's instruction."""
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    files = sorted((dataset / "data").glob("chunk-*/file-*.parquet"))
+    if not files:
+        raise FileNotFoundError(f"{dataset / 'data'} holds no chunk-*/file-*.parquet: not a LeRobotDataset")
+    tables = [pq.read_table(f, columns=["episode_index", "task_index", "action"]) for f in files]
+    episode = np.concatenate([t["episode_index"].to_numpy() for t in tables])
+    order = np.argsort(episode, kind="stable")
+    episode = episode[order]
+    task_index = np.concatenate([t["task_index"].to_numpy() for t in tables])[order]
+    grip = np.concatenate([np.stack(t["action"].to_numpy(zero_copy_only=False))[:, 3] for t in tables])[order]
+    stored = pq.read_table(dataset / "meta/tasks.parquet").to_pydict()
+    instruction = dict(zip(stored["task_index"], stored["task"], strict=True))
+    tasks = recorded_episode_tasks(recording)
+    starts = np.searchsorted(episode, np.arange(len(tasks) + 1))
+    if starts[-1] != len(episode):
+        raise ValueError(f"{dataset} holds {episode.max() + 1} episodes, its recording summary {len(tasks)}")
+    closes: dict[str, list[bool]] = {t: [] for t in recording["tasks"]}
+    for e, task in enumerate(tasks):
+        told = instruction[int(task_index[starts[e]])]
+        if told != recording["tasks"][task]["description"]:
+            raise ValueError(f"{dataset}: episode {e} carries the instruction {told!r}, not {task}'s "
+                             f"{recording['tasks'][task]['description']!r}: its episodes are not in recording order")
+        g = grip[starts[e]:starts[e + 1]]
+        closes[task].append(bool(np.any((g[:-1] <= 0) & (g[1:] > 0))))
+    return {t: sum(c) / len(c) if c else 0.0 for t, c in closes.items()}
+
+
+def grasp_lines(results: dict, groups: dict[str, list[str]]) -> list[str]:
+    """results.md's line on RT-1's success in the tasks whose expert grasps (``demonstration_grasps``: in at
+    least half of the demonstrations) against the others, overall and by group."""
+    rt1 = results["policies"].get("rt1", {}).get("eval", {}).get("default", {})
+    grasps = results.get("demonstration_grasps", {})
+    if not grasps or any(t not in rt1 for t in grasps):
+        return []
+    grasping = {t for t in grasps if grasps[t] >= 0.5}
+
+    def rate(members: list[str]) -> str:
+        if not members:
+            return "- (no task)"
+        n = len(members)
+        return f"{statistics.fmean(rt1[t]['success'] for t in members):.0%} ({n} task{'s' if n > 1 else ''})"
+
+    line = (f"Grasping: RT-1's mean success is {rate(sorted(grasping))} where the expert closes the gripper partway "
+            f"through (in at least half of its demonstrations), {rate(sorted(set(grasps) - grasping))} where it "
+            "keeps one gripper command throughout")
+    if groups:
+        line += " (by group, grasping against not: " + "; ".join(
+            f"{g.replace('_', ' ')} {rate([t for t in m if t in grasping])} against "
+            f"{rate([t for t in m if t not in grasping])}" for g, m in groups.items()) + ")"
+    return ["", line + "."]
+
+
 def heldout_lines(results: dict, groups: dict[str, list[str]]) -> list[str]:
     """results.md's lines on RT-1's fit to held-out demonstrations (``fit_on_heldout``), checkpoint by
     checkpoint: by group where the tasks make whole groups, else by task."""
@@ -655,6 +726,7 @@ def write_results(results: dict, results_dir: Path) -> None:
         lines += ["", f"Paraphrase, RT-1 in `{check['task']}`: its own instruction \"{check['own']['instruction']}\" "
                   f"{check['own']['success']:.0%}, told \"{check['paraphrase']['instruction']}\" (never in training) "
                   f"{check['paraphrase']['success']:.0%} ({len(check['own']['seeds'])} unseen seeds)."]
+    lines += grasp_lines(results, groups)
     if results.get("heldout_fit"):
         lines += heldout_lines(results, groups)
     for check in results.get("seen_vs_unseen", []):
@@ -915,7 +987,8 @@ def main() -> None:
                "batch_size": args.batch_size, "seed": args.seed, "size": args.size, "crop": args.crop,
                "eval": {"episodes": args.eval_episodes, "max_steps": args.eval_max_steps,
                         "first_seed": args.eval_first_seed},
-               "recording": recording, "policies": {},
+               "recording": recording, "demonstration_grasps": demonstration_grasps(dataset, recording),
+               "policies": {},
                "wall_s": {"record": recording["wall_s"], "train": {}, "eval": {}}}
     keep_reported(results, previous_results(args.results, results))
     write_results(results, args.results)

@@ -425,3 +425,42 @@ def test_group_frame_sheets(tmp_path):
     assert not (tmp_path / "rt1_default_group_hard.jpg").exists()  # assembly-v3 not evaluated yet
     top, bottom = sheet.getpixel((230 + 150, 100)), sheet.getpixel((230 + 150, 300))
     assert abs(top[0] - 0) < 12 and abs(bottom[0] - 60) < 12  # rows in the group's order
+
+
+def test_demonstration_grasps(tmp_path):
+    """Which tasks' experts close the gripper partway through, read from the recording's actions; episodes are
+    matched to tasks by their stored order (push and push-back share one instruction), checked against the
+    instructions, also for a recording that extends another; results.md compares RT-1's success on both kinds."""
+    import numpy as np
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from metaworld_multitask import demonstration_grasps, grasp_lines, recorded_episode_tasks
+
+    said = {"pick-place-v3": "Pick and place a puck to a goal", "push-v3": "Push the puck to a goal",
+            "push-back-v3": "Push the puck to a goal"}
+    grips = [("pick-place-v3", [-1, -1, 1, 1]), ("pick-place-v3", [-1, -1, -1]), ("push-v3", [1, 1, 1]),
+             ("push-back-v3", [-1, 0, 0.6]), ("pick-place-v3", [1, -1, 1])]  # the last one added by an extension
+    dataset = LeRobotDataset.create(repo_id="local/grasps", fps=80, root=tmp_path / "grasps", use_videos=False,
+                                    features={"action": {"dtype": "float32", "shape": (4,), "names": None}})
+    for task, grip in grips:
+        for g in grip:
+            dataset.add_frame({"action": np.array([0, 0, 0, g], np.float32), "task": said[task]})
+        dataset.save_episode()
+    dataset.finalize()
+    recording = {"tasks": {"pick-place-v3": {"episodes": 3, "description": said["pick-place-v3"]},
+                           "push-v3": {"episodes": 1, "description": said["push-v3"]},
+                           "push-back-v3": {"episodes": 1, "description": said["push-back-v3"]}},
+                 "extends": {"episodes": {"pick-place-v3": 2, "push-v3": 1, "push-back-v3": 1}}}
+    assert recorded_episode_tasks(recording) == [task for task, _ in grips]
+    grasps = demonstration_grasps(tmp_path / "grasps", recording)
+    assert grasps == pytest.approx({"pick-place-v3": 2 / 3, "push-v3": 0.0, "push-back-v3": 1.0})
+    del recording["extends"]  # read as task by task, the third episode (push's) would be pick-place's
+    with pytest.raises(ValueError, match="episode 2 carries the instruction 'Push the puck to a goal', not "
+                                         "pick-place-v3's"):
+        demonstration_grasps(tmp_path / "grasps", recording)
+    evals = {"pick-place-v3": {"success": 0.2}, "push-v3": {"success": 1.0}, "push-back-v3": {"success": 0.4}}
+    results = {"policies": {"rt1": {"eval": {"default": evals}}}, "demonstration_grasps": grasps}
+    [_, line] = grasp_lines(results, {"hard": ["pick-place-v3", "push-v3", "push-back-v3"]})
+    assert line.startswith("Grasping: RT-1's mean success is 30% (2 tasks) where the expert closes the gripper")
+    assert "100% (1 task) where it keeps one gripper command" in line
+    assert line.endswith("(by group, grasping against not: hard 30% (2 tasks) against 100% (1 task)).")
+    assert grasp_lines({**results, "policies": {"rt1": {"eval": {"default": {}}}}}, {}) == []  # not evaluated yet
