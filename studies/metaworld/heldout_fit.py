@@ -31,6 +31,26 @@ def task_frames(episodes: list[tuple[str, int, int]], per_task: int) -> dict[str
     return chosen
 
 
+def episode_spans(dataset_root: Path, owners: list[str], instructions: dict[str, str]) -> list[tuple[str, int, int]]:
+    """(task, first frame index, end frame index) of each episode of the LeRobotDataset at ``dataset_root``.
+
+    ``owners``: the task of each episode, in the order stored (two tasks may share an instruction, as
+    MetaWorld's push and push-back do in LeRobot's descriptions, so the stored instructions cannot tell
+    them apart); each episode is checked against ``instructions[task]``."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    meta = LeRobotDatasetMetadata(f"local/{dataset_root.name}", root=dataset_root)
+    if len(meta.episodes) != len(owners):
+        raise ValueError(f"{dataset_root} holds {len(meta.episodes)} episodes, the recording summary {len(owners)}")
+    episodes = []
+    for e, task in zip(meta.episodes, owners, strict=True):
+        if e["tasks"] != [instructions[task]]:
+            raise ValueError(f"{dataset_root}: episode {e['episode_index']} has the tasks {e['tasks']}, expected "
+                             f"[{instructions[task]!r}] ({task})")
+        episodes.append((task, e["dataset_from_index"], e["dataset_to_index"]))
+    return episodes
+
+
 def checkpoint_fit(checkpoint: Path, dataset_root: Path, frames: dict[str, list[int]], batch_size: int = 32) -> dict:
     """{task: {"ce", "token_acc", "frames"}} of ``checkpoint`` on the frames ``frames[task]`` of the
     LeRobotDataset at ``dataset_root``."""
@@ -69,18 +89,8 @@ def heldout_fit(checkpoints: dict[int, Path], dataset_root: Path, per_task: int,
     ``recorded``: {task: episodes}, in the order the recorder wrote them (tasks one after another; two tasks
     may share an instruction, as MetaWorld's push and push-back do in LeRobot's descriptions), each
     episode checked against ``instructions[task]``."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
-
     owners = [task for task, n in recorded.items() for _ in range(n)]
-    meta = LeRobotDatasetMetadata(f"local/{dataset_root.name}", root=dataset_root)
-    if len(meta.episodes) != len(owners):
-        raise ValueError(f"{dataset_root} holds {len(meta.episodes)} episodes, the recording summary {len(owners)}")
-    episodes = []
-    for e, task in zip(meta.episodes, owners, strict=True):
-        if e["tasks"] != [instructions[task]]:
-            raise ValueError(f"{dataset_root}: episode {e['episode_index']} has the tasks {e['tasks']}, expected "
-                             f"[{instructions[task]!r}] ({task})")
-        episodes.append((task, e["dataset_from_index"], e["dataset_to_index"]))
+    episodes = episode_spans(dataset_root, owners, instructions)
     frames = task_frames(episodes, per_task)
     out.mkdir(parents=True, exist_ok=True)
     per_step = {}

@@ -539,34 +539,23 @@ def demonstration_grasps(dataset: Path, recording: dict) -> dict[str, float]:
     """Per task, the fraction of its demonstrations in which the expert closes the gripper partway through:
     a gripper command (``action[3]``) at or below 0 followed by one above 0. These are the tasks whose
     expert picks up or grips an object at a moment it chooses; the others keep one gripper command
-    throughout (open, or closed to push with). Two tasks may share an instruction (push, push-back), so
-    episodes are matched to tasks by their stored order (``recorded_episode_tasks``), checked against
-    each episode's instruction."""
+    throughout (open, or closed to push with). Episodes are matched to tasks by their stored order
+    (``recorded_episode_tasks``, checked against each episode's instruction by ``episode_spans``)."""
     import numpy as np
     import pyarrow.parquet as pq
+    from heldout_fit import episode_spans
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
-    files = sorted((dataset / "data").glob("chunk-*/file-*.parquet"))
-    if not files:
-        raise FileNotFoundError(f"{dataset / 'data'} holds no chunk-*/file-*.parquet: not a LeRobotDataset")
-    tables = [pq.read_table(f, columns=["episode_index", "task_index", "action"]) for f in files]
-    episode = np.concatenate([t["episode_index"].to_numpy() for t in tables])
-    order = np.argsort(episode, kind="stable")
-    episode = episode[order]
-    task_index = np.concatenate([t["task_index"].to_numpy() for t in tables])[order]
-    grip = np.concatenate([np.stack(t["action"].to_numpy(zero_copy_only=False))[:, 3] for t in tables])[order]
-    stored = pq.read_table(dataset / "meta/tasks.parquet").to_pydict()
-    instruction = dict(zip(stored["task_index"], stored["task"], strict=True))
-    tasks = recorded_episode_tasks(recording)
-    starts = np.searchsorted(episode, np.arange(len(tasks) + 1))
-    if starts[-1] != len(episode):
-        raise ValueError(f"{dataset} holds {episode.max() + 1} episodes, its recording summary {len(tasks)}")
+    spans = episode_spans(dataset, recorded_episode_tasks(recording),
+                          {t: v["description"] for t, v in recording["tasks"].items()})
+    meta = LeRobotDatasetMetadata(f"local/{dataset.name}", root=dataset)
+    grip = np.empty(meta.total_frames, np.float32)
+    for file in sorted({meta.get_data_file_path(e) for e in range(meta.total_episodes)}):
+        table = pq.read_table(dataset / file, columns=["index", "action"])  # not the frames: only the commands
+        grip[table["index"].to_numpy()] = np.stack(table["action"].to_numpy(zero_copy_only=False))[:, 3]
     closes: dict[str, list[bool]] = {t: [] for t in recording["tasks"]}
-    for e, task in enumerate(tasks):
-        told = instruction[int(task_index[starts[e]])]
-        if told != recording["tasks"][task]["description"]:
-            raise ValueError(f"{dataset}: episode {e} carries the instruction {told!r}, not {task}'s "
-                             f"{recording['tasks'][task]['description']!r}: its episodes are not in recording order")
-        g = grip[starts[e]:starts[e + 1]]
+    for task, start, end in spans:
+        g = grip[start:end]
         closes[task].append(bool(np.any((g[:-1] <= 0) & (g[1:] > 0))))
     return {t: sum(c) / len(c) if c else 0.0 for t, c in closes.items()}
 

@@ -454,8 +454,8 @@ def test_demonstration_grasps(tmp_path):
     grasps = demonstration_grasps(tmp_path / "grasps", recording)
     assert grasps == pytest.approx({"pick-place-v3": 2 / 3, "push-v3": 0.0, "push-back-v3": 1.0})
     del recording["extends"]  # read as task by task, the third episode (push's) would be pick-place's
-    with pytest.raises(ValueError, match="episode 2 carries the instruction 'Push the puck to a goal', not "
-                                         "pick-place-v3's"):
+    with pytest.raises(ValueError, match=r"episode 2 has the tasks \['Push the puck to a goal'\], expected "
+                                         r"\['Pick and place a puck to a goal'\] \(pick-place-v3\)$"):
         demonstration_grasps(tmp_path / "grasps", recording)
     evals = {"pick-place-v3": {"success": 0.2}, "push-v3": {"success": 1.0}, "push-back-v3": {"success": 0.4}}
     results = {"policies": {"rt1": {"eval": {"default": evals}}}, "demonstration_grasps": grasps}
