@@ -836,12 +836,15 @@ def previous_results(results_dir: Path, results: dict) -> dict:
     if not path.exists():
         return {}
     previous = json.loads(path.read_text())
+    return previous if study_identity(previous) == study_identity(results) else {}
 
-    def identity(r: dict) -> tuple:
-        seeds = {t: v.get("seeds") for t, v in r.get("recording", {}).get("tasks", {}).items()}
-        return (*(r.get(k) for k in ("tasks", "steps", "batch_size", "seed", "size", "crop", "eval")), seeds)
 
-    return previous if identity(previous) == identity(results) else {}
+def study_identity(results: dict) -> dict:
+    """What makes two results.json the same study: tasks, steps, batch size, seed, frames, evaluation
+    protocol and each task's recording seeds."""
+    seeds = {t: v.get("seeds") for t, v in results.get("recording", {}).get("tasks", {}).items()}
+    return {**{k: results.get(k) for k in ("tasks", "steps", "batch_size", "seed", "size", "crop", "eval")},
+            "recording seeds": seeds}
 
 
 def keep_reported(results: dict, previous: dict) -> None:

@@ -464,3 +464,53 @@ def test_demonstration_grasps(tmp_path):
     assert "100% (1 task) where it keeps one gripper command" in line
     assert line.endswith("(by group, grasping against not: hard 30% (2 tasks) against 100% (1 task)).")
     assert grasp_lines({**results, "policies": {"rt1": {"eval": {"default": {}}}}}, {}) == []  # not evaluated yet
+
+
+def test_compare_runs(tmp_path, monkeypatch, capsys):
+    """Two runs of one MT50 command set side by side: group scores, the published Avg and their differences,
+    the tasks far apart, episodes paired by seed; runs of different studies or seeds are refused by name."""
+    from compare_runs import compare, main
+    from metaworld_multitask import _mt50, difficulty_groups
+
+    tasks = _mt50()
+    medium = difficulty_groups(tasks)["medium"]
+    seeds = list(range(100_000, 100_010))
+
+    def study(solved: dict[str, int]) -> dict:  # task -> episodes solved (the first ones)
+        evals = {t: {"success": solved.get(t, 5) / 10, "seeds": seeds,
+                     "successes": [i < solved.get(t, 5) for i in range(10)]} for t in tasks}
+        return {"tasks": tasks, "steps": 30_000, "batch_size": 16, "seed": 1000, "size": 96, "crop": None,
+                "eval": {"episodes": 10, "max_steps": 500, "first_seed": 100_000},
+                "recording": {"tasks": {t: {"seeds": [0, 1]} for t in tasks}},
+                "policies": {"rt1": {"eval": {"default": evals}}}}
+
+    a, b = study({}), study({t: 8 for t in medium} | {"reach-v3": 4})  # medium +30 points, reach (easy) -10
+    for name, run in (("one", a), ("two", b)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(json.dumps(run))
+    monkeypatch.setattr(sys, "argv", ["compare_runs.py", str(tmp_path / "one"), str(tmp_path / "two"),
+                                      "--labels", "run 1", "run 2", "--out", str(tmp_path / "runs.md")])
+    main()
+    table = (tmp_path / "runs.md").read_text()
+    assert "| medium (11 tasks) | 50.0% | 80.0% | +30.0 |" in table
+    assert "| easy (28 tasks) | 50.0% | 49.6% | -0.4 |" in table  # one task in 28 one episode lower
+    assert "| **Avg (mean of the group scores, as published)** | 50.0% | 57.4% | +7.4 |" in table
+    assert "| mean over tasks (pooled) | 50.0% | 56.4% | +6.4 |" in table
+    assert "Both runs together: Avg 53.7%, the two runs 7.4 points apart." in table
+    assert "Per task: 39 of 50 tasks within one episode in ten of each other; 11 three or more episodes apart: " \
+           "basketball-v3 (50.0% -> 80.0%)," in table
+    assert "466 of 500 end the same way; 1 are solved by run 1 alone, 33 by run 2 alone." in table
+    assert "| reach-v3 | 50.0% | 40.0% |" in table
+    figures = json.loads((tmp_path / "runs.json").read_text())
+    assert figures["episodes"] == {"same": 466, "first_only": 1, "second_only": 33, "total": 500}
+    assert figures["labels"] == ["run 1", "run 2"] and figures["tasks"]["reach-v3"] == [0.5, 0.4]
+    evals = lambda r: r["policies"]["rt1"]["eval"]["default"]  # noqa: E731
+    with pytest.raises(ValueError, match=r"not the same study: they differ in \['steps'\]$"):
+        compare(a, evals(a), {**b, "steps": 20_000}, evals(b))
+    evals(b)["door-open-v3"]["seeds"] = list(range(10))
+    with pytest.raises(ValueError, match=r"^door-open-v3: evaluated on seeds \[100000, "):
+        compare(a, evals(a), b, evals(b))
+    del evals(b)["door-open-v3"]
+    (tmp_path / "two" / "results.json").write_text(json.dumps(b))
+    with pytest.raises(SystemExit, match=r"has no rt1/default evaluation of 1 of its 50 tasks \(first: door-open"):
+        main()
