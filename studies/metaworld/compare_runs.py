@@ -37,7 +37,8 @@ def load_evaluation(results_dir: Path, policy: str, setting: str) -> tuple[dict,
 
 
 def compare(a: dict, evals_a: dict, b: dict, evals_b: dict) -> dict:
-    """The two evaluations' group scores, their differences and how their episodes pair up, seed by seed.
+    """The two evaluations' group scores, their differences, how their episodes pair up, seed by seed, and
+    the checks both runs report.
 
     ``a`` / ``b``: results.json of the same study; ``evals_*``: task -> {"success", "seeds", "successes"}.
     """
@@ -67,7 +68,25 @@ def compare(a: dict, evals_a: dict, b: dict, evals_b: dict) -> dict:
         "close": [t for t, d in zip(tasks, diffs, strict=True) if abs(d) <= CLOSE + 1e-9],
         "far": [t for t, d in zip(tasks, diffs, strict=True) if abs(d) >= FAR - 1e-9],
         "spearman": spearman(*zip(*per_task.values(), strict=True)),
+        "checks": paired_checks(a, b),
     }
+
+
+# each closed-loop check of the study: its key in results.json, what names one, its two arms
+CHECKS = {"language_swap": ("env_task", "right", "wrong", "told its own instruction / the opposite task's"),
+          "seen_vs_unseen": ("task", "seen", "unseen", "demonstration seeds / unseen seeds"),
+          "paraphrase": ("task", "own", "paraphrase", "its own words / a paraphrase never in training")}
+
+
+def paired_checks(a: dict, b: dict) -> list[list]:
+    """[check, task, (run a's two success rates), (run b's)] of every check both runs report."""
+    rows = []
+    for kind, (name, first, second, _) in CHECKS.items():
+        theirs = {c[name]: c for c in b.get(kind, [])}
+        rows += [[kind, c[name], [c[first]["success"], c[second]["success"]],
+                  [theirs[c[name]][first]["success"], theirs[c[name]][second]["success"]]]
+                 for c in a.get(kind, []) if c[name] in theirs]
+    return rows
 
 
 def report(comparison: dict, labels: list[str], results: dict) -> list[str]:
@@ -103,7 +122,13 @@ def report(comparison: dict, labels: list[str], results: dict) -> list[str]:
               f"Episode by episode (same task, same seed): {episodes['same']} of {episodes['total']} end the same "
               f"way; {episodes['first_only']} are solved by {labels[0]} alone, {episodes['second_only']} by "
               f"{labels[1]} alone.",
-              "", f"| task | {labels[0]} | {labels[1]} |", "|---|---|---|"]
+              ""]
+    if comparison["checks"]:
+        lines += [f"| check | task | {labels[0]} | {labels[1]} |", "|---|---|---|---|"]
+        lines += [f"| {kind.replace('_', ' ')}: {CHECKS[kind][3]} | {task} | {pct(x[0])} / {pct(x[1])} | "
+                  f"{pct(y[0])} / {pct(y[1])} |" for kind, task, x, y in comparison["checks"]]
+        lines.append("")
+    lines += [f"| task | {labels[0]} | {labels[1]} |", "|---|---|---|"]
     lines += [f"| {t} | {pct(x)} | {pct(y)} |" for t, (x, y) in per_task.items()]
     return lines
 

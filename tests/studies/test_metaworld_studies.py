@@ -485,6 +485,10 @@ def test_compare_runs(tmp_path, monkeypatch, capsys):
                 "policies": {"rt1": {"eval": {"default": evals}}}}
 
     a, b = study({}), study({t: 8 for t in medium} | {"reach-v3": 4})  # medium +30 points, reach (easy) -10
+    swap = lambda right, wrong: {"env_task": "drawer-open-v3", "right": {"success": right},  # noqa: E731
+                                 "wrong": {"success": wrong}}
+    a["language_swap"], b["language_swap"] = [swap(0.9, 0.1)], [swap(1.0, 0.2)]
+    b["paraphrase"] = [{"task": "window-close-v3", "own": {"success": 1.0}, "paraphrase": {"success": 0.9}}]
     for name, run in (("one", a), ("two", b)):
         (tmp_path / name).mkdir()
         (tmp_path / name / "results.json").write_text(json.dumps(run))
@@ -501,6 +505,9 @@ def test_compare_runs(tmp_path, monkeypatch, capsys):
            "basketball-v3 (50.0% -> 80.0%)," in table
     assert "466 of 500 end the same way; 1 are solved by run 1 alone, 33 by run 2 alone." in table
     assert "| reach-v3 | 50.0% | 40.0% |" in table
+    # a check both runs made is paired; one made by a single run is not
+    assert "| language swap: told its own instruction / the opposite task's | drawer-open-v3 | 90.0% / 10.0% | " \
+           "100.0% / 20.0% |" in table and "paraphrase:" not in table
     figures = json.loads((tmp_path / "runs.json").read_text())
     assert figures["episodes"] == {"same": 466, "first_only": 1, "second_only": 33, "total": 500}
     assert figures["labels"] == ["run 1", "run 2"] and figures["tasks"]["reach-v3"] == [0.5, 0.4]
