@@ -124,6 +124,25 @@ def trained_steps(out: Path) -> int:
     return checkpoint_step(out / "checkpoints/last/pretrained_model") or 0
 
 
+def step_checkpoint(out: Path, steps: int) -> Path:
+    """The ``pretrained_model`` folder of the checkpoint the training in ``out`` saved at step ``steps``
+    (``lerobot-train`` names it by the step; ``last`` moves on when the run is continued)."""
+    from lerobot.common.train_utils import get_step_checkpoint_dir
+
+    return get_step_checkpoint_dir(out, steps, steps) / "pretrained_model"
+
+
+def finished_schedules(out: Path) -> dict[int, float]:
+    """Training wall (s) of each finished schedule of the run in ``out``, by its steps: a run continued to
+    a longer schedule keeps the record (and the checkpoint) of the shorter one."""
+    path = out / "finished_schedules.json"
+    return {int(k): v for k, v in json.loads(path.read_text()).items()} if path.exists() else {}
+
+
+def record_schedule(out: Path, steps: int, wall: float) -> None:
+    (out / "finished_schedules.json").write_text(json.dumps({**finished_schedules(out), steps: wall}))
+
+
 def checkpoint_step(checkpoint: Path) -> int | None:
     """Training step of a ``lerobot-train`` checkpoint (its ``pretrained_model`` folder); None without one."""
     state = checkpoint.parent / "training_state/training_step.json"
@@ -161,14 +180,21 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
     save_freq = min(save_every, steps) if save_every > 0 else steps
     log = out.parent / f"{out.name}_train.log"
     done = trained_steps(out)
-    if done >= steps:
+    if done == steps:
         return json.loads((out / "wall_s.json").read_text())["wall_s"]
+    if done > steps:  # continued to a longer schedule since: the shorter one's checkpoint and wall
+        wall = finished_schedules(out).get(steps)
+        if wall is None or not step_checkpoint(out, steps).is_dir():
+            raise SystemExit(f"{ERROR}{out} is trained to {done} steps and holds no finished {steps}-step schedule "
+                             f"(its checkpoint and wall): ask for {done} steps or choose another --out")
+        return wall
     # the start of the current leg and the training time of the legs before it, so that a pause between
     # legs is never counted as training
     started = out.parent / f"{out.name}_train_started.json"
     if done:
         if (out / "wall_s.json").exists():  # a finished shorter schedule
             previous = json.loads((out / "wall_s.json").read_text())["wall_s"]
+            record_schedule(out, done, previous)
             (out / "wall_s.json").unlink()  # written again when this leg finishes
         else:  # stopped after a periodic checkpoint: the time until that checkpoint (what came after is redone)
             leg_start = json.loads(started.read_text())
@@ -180,6 +206,7 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
         wall = previous + cli("lerobot-train", f"--config_path={config}", "--resume=true", f"--steps={steps}",
                               f"--save_freq={save_freq}", log=leg, echo=True)
         (out / "wall_s.json").write_text(json.dumps({"wall_s": wall, "legs": [previous, wall - previous]}))
+        record_schedule(out, steps, wall)
         return wall
     if out.exists():  # a run stopped before its first checkpoint: start it again
         shutil.rmtree(out)
@@ -193,6 +220,7 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
     started.write_text(json.dumps({"time": time.time()}))
     wall = cli("lerobot-train", *args, log=log, echo=True)
     (out / "wall_s.json").write_text(json.dumps({"wall_s": wall}))
+    record_schedule(out, steps, wall)
     return wall
 
 
@@ -987,8 +1015,8 @@ def main() -> None:
     if args.until == "record":
         return
 
-    def checkpoint(name: str) -> Path:
-        return args.out / name / "checkpoints/last/pretrained_model"
+    def checkpoint(name: str) -> Path:  # the model of --steps, also where the run was continued since
+        return step_checkpoint(args.out / name, args.steps)
 
     # `--policies` chooses what runs; what other runs finished (same steps) is reported too, never redone
     for name in POLICIES:  # train everything first: an evaluation needs no other policy
@@ -1001,9 +1029,9 @@ def main() -> None:
             continue
         results["wall_s"]["train"][name] = round(wall, 1)
         reported = results["policies"].get(name, {}).get("eval", {})  # kept until evaluated again below
+        curve = [(s, loss) for s, loss in training_losses(args.out / name, min(25, args.steps)) if s <= args.steps]
         results["policies"][name] = {"label": POLICIES[name]["label"], "train_wall_s": round(wall, 1),
-                                     "loss_name": POLICIES[name]["loss"], "eval": reported,
-                                     "loss_curve": training_losses(args.out / name, min(25, args.steps))}
+                                     "loss_name": POLICIES[name]["loss"], "eval": reported, "loss_curve": curve}
         write_results(results, args.results)
     if args.until == "train":
         return
@@ -1124,11 +1152,11 @@ def scaling(args: argparse.Namespace, results: dict) -> None:
         wall = train("rt1", scaling_data, out, args.scaling_steps, args.batch_size, args.seed, args.size, args.config,
                      extra=(f"--dataset.episodes={episodes}", *rt1_amp(args)), save_every=args.save_every)
         run = args.out / f"scaling_{task}_runs" / f"eval_demos_{n}"
-        result = evaluate(out / "checkpoints/last/pretrained_model", task, run, args.scaling_eval_episodes,
+        result = evaluate(step_checkpoint(out, args.scaling_steps), task, run, args.scaling_eval_episodes,
                           args.eval_max_steps, args.size, [], run=run_rt1, crop=args.crop, render=args.render)
         if result:
             results["scaling"]["runs"][str(n)] = {**result, "demos": n, "train_wall_s": round(wall, 1),
-                                                  "use_amp": trained_use_amp(out / "checkpoints/last/pretrained_model")}
+                                                  "use_amp": trained_use_amp(step_checkpoint(out, args.scaling_steps))}
             write_results(results, args.results)
 
 

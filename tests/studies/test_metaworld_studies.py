@@ -186,6 +186,17 @@ def test_metaworld_scaling_stage_alone(tmp_path, monkeypatch, capsys):
     # the step-2 evaluation is not reported as the step-3 model's: it runs again
     assert "--seed=10000" in longer_schedule
     assert json.loads((tmp_path / "res/results.json").read_text())["scaling"]["runs"]["1"]["train_step"] == 3
+    # the shorter schedule asked for again: its own checkpoint and wall, not the continued run's
+    shorter = study_in_process(monkeypatch, capsys, *alone_args)
+    assert "lerobot-train" not in shorter and "checkpoints/000002/pretrained_model" in shorter
+    again = json.loads((tmp_path / "res/results.json").read_text())["scaling"]["runs"]["1"]
+    assert again["train_step"] == 2 and again["train_wall_s"] == extended["train_wall_s"]
+    from metaworld_multitask import train
+
+    (demos / "finished_schedules.json").unlink()  # a run continued with no record of its shorter schedule
+    with pytest.raises(SystemExit, match=r"is trained to 3 steps and holds no finished 2-step schedule .*: ask "
+                                         r"for 3 steps or choose another --out$"):
+        train("rt1", tmp_path / "unused", demos, 2, 2, 1000, 64, tmp_path / "unused.json")
 
 
 def test_metaworld_loss_curve_over_resumed_legs(tmp_path):
