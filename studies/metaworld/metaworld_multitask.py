@@ -172,10 +172,11 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
           extra: tuple[str, ...] = (), save_every: int = 0) -> float:
     """Train ``policy`` for ``steps``; returns the training wall time in seconds (all legs together).
 
-    A finished run is reused; a run with fewer steps (a longer schedule asked for, or a run stopped after
-    one of the checkpoints written every ``save_every`` steps; 0: only at the end) is continued with
-    ``lerobot-train --resume=true`` (weights, optimizer, RNG and data order restored), each leg logged
-    on its own (``training_losses`` joins them).
+    A finished run is reused, also one continued to a longer schedule since (then the ``steps`` schedule's
+    wall, kept in ``finished_schedules.json``; ``step_checkpoint`` is its model); a run with fewer steps (a
+    longer schedule asked for, or a run stopped after one of the checkpoints written every ``save_every``
+    steps; 0: only at the end) is continued with ``lerobot-train --resume=true`` (weights, optimizer, RNG
+    and data order restored), each leg logged on its own (``training_losses`` joins them).
     """
     save_freq = min(save_every, steps) if save_every > 0 else steps
     log = out.parent / f"{out.name}_train.log"
