@@ -20,7 +20,8 @@ policies and still reports what the others' finished runs hold, or, where their 
    each task's evaluation is cached);
 4. `checks`: RT-1 given another task's instruction (language swap), RT-1 on its demonstrations' own
    seeds against unseen ones, two tasks each, and RT-1 told a paraphrase of a task's instruction that no
-   training frame carried, against its own wording (`--paraphrase TASK=TEXT`);
+   training frame carried, against its own wording (`--paraphrase TASK=TEXT`); `--eval-jobs` of these
+   closed loops at once;
 5. `scaling`: RT-1 on one task from 10 / 25 / 50 / 100 demonstrations at a fixed number of steps
    (`--scaling-only` runs this stage alone, with no MT10 recording, and adds it to the existing results).
 
@@ -32,12 +33,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import shutil
 import statistics
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -303,12 +306,13 @@ def recorded_render(recording: dict) -> str:
 
 
 def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int], max_steps: int, size: int,
-                out: Path, run: bool = True, crop: list[int] | None = None, render: str = "lerobot") -> dict | None:
+                out: Path, run: bool = True, crop: list[int] | None = None, render: str = "lerobot",
+                jobs: int = 1) -> dict | None:
     """RT-1 in ``task``'s env told ``instruction``, one episode per seed, at most ``max_steps`` steps each.
 
     LeRobot's env (with the frames and cap of ``metaworld_eval.py``), processors and policy; kept in
     ``out`` (JSON) and reused by a re-run with the same instruction, seeds and cap; ``run=False`` only
-    reads that (None when there is none).
+    reads that (None when there is none). ``jobs``: how many loops ran at once (``closed_loops``), recorded.
     """
     if out.exists():
         kept = json.loads(out.read_text())
@@ -357,12 +361,46 @@ def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int],
         restore_metaworld_env()
     result = {"task": task, "instruction": instruction, "seeds": seeds, "max_steps": max_steps,
               "success": len(solved_in) / len(seeds), "solved_in_steps": solved_in,
-              "wall_s": round(time.time() - start, 1)}
+              "wall_s": round(time.time() - start, 1), "jobs": jobs}
     if errors:
         result["final_error"] = errors
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
     return result
+
+
+def closed_loops(calls: list[dict], jobs: int) -> Iterator[dict | None]:
+    """``closed_loop(**call)`` of each of ``calls``, yielded in order; with ``jobs`` > 1, the loops not kept
+    yet run ``jobs`` at a time, each in a process of its own with its share of the cores' threads
+    (``job_threads``), and each result records ``jobs`` (its wall overlaps the others')."""
+    if jobs == 1:
+        yield from (closed_loop(**call) for call in calls)
+        return
+    kept = [closed_loop(**{**call, "run": False}) for call in calls]
+    todo = [k is None and call["run"] for k, call in zip(kept, calls, strict=True)]
+    if not any(todo):
+        yield from kept
+        return
+    share = {k: v for k, v in job_threads(jobs).items() if k.endswith("_NUM_THREADS")}
+    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_use_threads,
+                             initargs=(share,)) as pool:
+        pending = [pool.submit(closed_loop, **call, jobs=jobs) if run else None
+                   for call, run in zip(calls, todo, strict=True)]
+        try:
+            for k, future in zip(kept, pending, strict=True):
+                yield k if future is None else future.result()
+        finally:  # a failed loop (or a stopped study) starts no more
+            for future in pending:
+                if future is not None:
+                    future.cancel()
+
+
+def _use_threads(share: dict[str, str]) -> None:
+    """Start of a process of ``closed_loops``: its threads for PyTorch, OpenMP and Mesa's llvmpipe."""
+    import torch
+
+    os.environ.update(share)
+    torch.set_num_threads(int(share["OMP_NUM_THREADS"]))
 
 
 def fit_on_heldout(args: argparse.Namespace, tasks: list[str], recording: dict) -> dict:
@@ -928,9 +966,9 @@ def main() -> None:
                              "to split the evaluation stage; the other tasks' finished evaluations are still "
                              "reported (default: every task)")
     parser.add_argument("--eval-jobs", type=int, default=1,
-                        help="evaluations run at once, each in its own process with its share of the cores' "
-                             "threads (the seeds and episodes are the same; on a small machine, a few "
-                             "single-threaded evaluations keep the cores busier than one using them all)")
+                        help="evaluations (and the checks' closed loops) run at once, each in its own process "
+                             "with its share of the cores' threads (the seeds and episodes are the same; on a small "
+                             "machine, a few single-threaded evaluations keep the cores busier than one using all)")
     parser.add_argument("--swap", nargs="*",
                         default=["drawer-open-v3:drawer-close-v3", "window-open-v3:window-close-v3"],
                         help="ENV_TASK:OTHER_TASK pairs: RT-1 in ENV_TASK told OTHER_TASK's instruction")
@@ -1071,33 +1109,32 @@ def main() -> None:
         run_rt1 = "rt1" in args.policies
         results["language_swap"], results["seen_vs_unseen"], results["paraphrase"] = [], [], []
         unseen = list(range(args.eval_first_seed, args.eval_first_seed + args.eval_episodes))
-        checks = args.out / f"checks_{args.steps}"
+        # each check is two closed loops: (results section, its fields, {name: (env task, instruction, seeds, file)})
+        pairs = []
         for pair in args.swap:
             env_task, wrong_task = pair.split(":")
-            right, wrong = (closed_loop(checkpoint("rt1"), env_task, TASK_DESCRIPTIONS[t], unseen,
-                                        args.eval_max_steps, args.size, checks / f"{env_task}_told_{t}.json",
-                                        run=run_rt1, crop=args.crop, render=args.render)
-                            for t in (env_task, wrong_task))
-            if right and wrong:
-                results["language_swap"].append({"env_task": env_task, "wrong_task": wrong_task, "right": right,
-                                                 "wrong": wrong})
-                write_results(results, args.results)
+            pairs.append(("language_swap", {"env_task": env_task, "wrong_task": wrong_task},
+                          {side: (env_task, TASK_DESCRIPTIONS[t], unseen, f"{env_task}_told_{t}.json")
+                           for side, t in (("right", env_task), ("wrong", wrong_task))}))
         for task in args.seen:
             seen_seeds = recording["tasks"][task]["seeds"][: args.eval_episodes]
-            seen, new = (closed_loop(checkpoint("rt1"), task, TASK_DESCRIPTIONS[task], seeds, args.eval_max_steps,
-                                     args.size, checks / f"{task}_{kind}.json", run=run_rt1, crop=args.crop,
-                                     render=args.render)
-                         for kind, seeds in (("seen", seen_seeds), ("unseen", unseen)))
-            if seen and new:
-                results["seen_vs_unseen"].append({"task": task, "seen": seen, "unseen": new})
-                write_results(results, args.results)
+            pairs.append(("seen_vs_unseen", {"task": task},
+                          {kind: (task, TASK_DESCRIPTIONS[task], seeds, f"{task}_{kind}.json")
+                           for kind, seeds in (("seen", seen_seeds), ("unseen", unseen))}))
         for task, text in paraphrases:
-            own, reworded = (closed_loop(checkpoint("rt1"), task, instruction, unseen, args.eval_max_steps, args.size,
-                                         checks / f"{task}_{kind}.json", run=run_rt1, crop=args.crop,
-                                         render=args.render)
-                             for kind, instruction in (("own_words", TASK_DESCRIPTIONS[task]), ("paraphrase", text)))
-            if own and reworded:
-                results["paraphrase"].append({"task": task, "own": own, "paraphrase": reworded})
+            pairs.append(("paraphrase", {"task": task},
+                          {side: (task, instruction, unseen, f"{task}_{kind}.json") for side, kind, instruction in
+                           (("own", "own_words", TASK_DESCRIPTIONS[task]), ("paraphrase", "paraphrase", text))}))
+        checks = args.out / f"checks_{args.steps}"
+        loops = closed_loops([
+            {"checkpoint": checkpoint("rt1"), "task": task, "instruction": instruction, "seeds": seeds,
+             "max_steps": args.eval_max_steps, "size": args.size, "out": checks / name, "run": run_rt1,
+             "crop": args.crop, "render": args.render}
+            for _, _, sides in pairs for task, instruction, seeds, name in sides.values()], args.eval_jobs)
+        for section, fields, sides in pairs:
+            done = [next(loops) for _ in sides]
+            if all(done):
+                results[section].append({**fields, **dict(zip(sides, done, strict=True))})
                 write_results(results, args.results)
         if args.heldout_demos and run_rt1:
             results["heldout_fit"] = fit_on_heldout(args, tasks, recording)

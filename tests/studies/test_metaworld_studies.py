@@ -69,6 +69,10 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     assert paraphrase["paraphrase"]["instruction"] == "move the gripper to the goal"
     assert paraphrase["own"]["seeds"] == paraphrase["paraphrase"]["seeds"] == [10_000]
     assert 'told "move the gripper to the goal" (never in training)' in table
+    # --eval-jobs=2: the checks' six closed loops ran two at a time, each in its own process
+    loops = [check[side] for check, sides in ((swap, ("right", "wrong")), (seen, ("seen", "unseen")),
+                                              (paraphrase, ("own", "paraphrase"))) for side in sides]
+    assert [loop["jobs"] for loop in loops] == [2] * 6
     fit = results["heldout_fit"]  # one new demonstration, measured at the one checkpoint (step 2)
     assert fit["demos"] == 1 and fit["seeds"] == {"reach-v3": [200_000]} and fit["steps"] == [2]
     [(task, measured)] = fit["tasks"].items()
