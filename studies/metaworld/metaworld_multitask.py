@@ -1110,7 +1110,11 @@ def main() -> None:
         results["language_swap"], results["seen_vs_unseen"], results["paraphrase"] = [], [], []
         unseen = list(range(args.eval_first_seed, args.eval_first_seed + args.eval_episodes))
         # each check is two closed loops: (results section, its fields, {name: (env task, instruction, seeds, file)})
-        pairs = []
+        pairs = []  # the paraphrases first: the one check no earlier run of a study may have reported
+        for task, text in paraphrases:
+            pairs.append(("paraphrase", {"task": task},
+                          {side: (task, instruction, unseen, f"{task}_{kind}.json") for side, kind, instruction in
+                           (("own", "own_words", TASK_DESCRIPTIONS[task]), ("paraphrase", "paraphrase", text))}))
         for pair in args.swap:
             env_task, wrong_task = pair.split(":")
             pairs.append(("language_swap", {"env_task": env_task, "wrong_task": wrong_task},
@@ -1121,10 +1125,6 @@ def main() -> None:
             pairs.append(("seen_vs_unseen", {"task": task},
                           {kind: (task, TASK_DESCRIPTIONS[task], seeds, f"{task}_{kind}.json")
                            for kind, seeds in (("seen", seen_seeds), ("unseen", unseen))}))
-        for task, text in paraphrases:
-            pairs.append(("paraphrase", {"task": task},
-                          {side: (task, instruction, unseen, f"{task}_{kind}.json") for side, kind, instruction in
-                           (("own", "own_words", TASK_DESCRIPTIONS[task]), ("paraphrase", "paraphrase", text))}))
         checks = args.out / f"checks_{args.steps}"
         loops = closed_loops([
             {"checkpoint": checkpoint("rt1"), "task": task, "instruction": instruction, "seeds": seeds,
