@@ -8,8 +8,8 @@ median (and p90) over repeats after warm-up; every ratio compares figures from t
 from __future__ import annotations
 
 import argparse
-import contextlib
 import copy
+import dataclasses
 import json
 import math
 import os
@@ -27,9 +27,9 @@ import torch
 import torchvision
 from lerobot.configs.types import FeatureType, PolicyFeature
 
-from lerobot_rt1 import cpu_linear
-from lerobot_rt1.configuration_rt1 import RT1Config, cpu_has_fast_bfloat16
-from lerobot_rt1.film_efficientnet import RT1Conv2d
+from lerobot_rt1 import cpu_features
+from lerobot_rt1.configuration_rt1 import RT1Config
+from lerobot_rt1.cpu_features import cpu_has_fast_bfloat16
 from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION, RT1Policy
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))  # the scripts' launcher settings
@@ -56,7 +56,7 @@ def _config(device: str, action_dim: int, image_hw: tuple[int, int], **overrides
 
 
 def _cpu_name() -> str:
-    return cpu_linear.cpuinfo("model name") or platform.processor() or platform.machine()
+    return cpu_features.cpuinfo("model name") or platform.processor() or platform.machine()
 
 
 # what decides CPU kernels: the CPU's vector units, and the variables that cap the ISA torch, oneDNN and MKL use
@@ -65,26 +65,28 @@ ISA_CAPS = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "MKL_ENABLE_INSTRUCTION
 
 
 def _cpu_flags() -> list[str]:
-    flags = (cpu_linear.cpuinfo("flags") or "").split()
+    flags = (cpu_features.cpuinfo("flags") or "").split()
     return [flag for flag in CPU_FLAGS if flag in flags]
 
 
-@contextlib.contextmanager
-def _linear_path(onednn: bool):
-    """The transformer's linear layers on oneDNN's inner product (``cpu_linear``) or on ``nn.Linear``,
-    whatever this CPU would choose, to time both in one run."""
-    chosen = cpu_linear.onednn_linear_pays
-    cpu_linear.onednn_linear_pays = lambda: onednn
-    try:
-        yield
-    finally:
-        cpu_linear.onednn_linear_pays = chosen
+def _twin(policy: RT1Policy, **options) -> RT1Policy:
+    """A copy of ``policy`` (same weights, device and mode) built with other config ``options`` (the CPU
+    speed-ups are chosen when a policy is built), to time both in one run."""
+    twin = RT1Policy(dataclasses.replace(policy.config, **options), backbone_weights=False)
+    twin.load_state_dict(policy.state_dict())
+    return twin.to(policy.valid_tokens.device).train(policy.training)
+
+
+def _linear_twins(policy: RT1Policy) -> dict[str, RT1Policy]:
+    """The transformer's linear layers on oneDNN's inner product and on ``nn.Linear``, whatever this CPU
+    would choose."""
+    return {"onednn": _twin(policy, cpu_onednn_linear=True), "nn_linear": _twin(policy, cpu_onednn_linear=False)}
 
 
 def _linear_compare(policy: RT1Policy, floor: Callable, steps: int, warmup: int, hw) -> dict:
     """Closed-loop ``select_action`` with the transformer on oneDNN's inner product and on ``nn.Linear``
     (two copies of the policy, same frames), and the bare-B3 floor, interleaved step by step."""
-    twin = copy.deepcopy(policy)
+    policy, twin = _linear_twins(policy).values()
     frames = torch.rand(steps + warmup, 1, 3, *hw)
     instruction = torch.randn(1, 512)
     times: dict[str, list[float]] = {"onednn": [], "nn_linear": [], "floor": []}
@@ -97,10 +99,9 @@ def _linear_compare(policy: RT1Policy, floor: Callable, steps: int, warmup: int,
             step: dict[str, object] = {}
             for name, run_step in (("onednn", lambda o=obs: policy.select_action(o)),
                                    ("nn_linear", lambda o=obs: twin.select_action(o)), ("floor", floor)):
-                with _linear_path(name == "onednn"):
-                    start = time.perf_counter()
-                    step[name] = run_step()
-                    times[name].append((time.perf_counter() - start) * 1e3)
+                start = time.perf_counter()
+                step[name] = run_step()
+                times[name].append((time.perf_counter() - start) * 1e3)
             same += int(torch.equal(step["onednn"], step["nn_linear"]))
     rows = {name: _summary(t[warmup:]) for name, t in times.items()}
     return {**rows, "actions_equal": f"{same}/{steps + warmup}",
@@ -199,7 +200,7 @@ def _deploy_latency(device: str, ticks: int, warmup: int, compare_linear: bool =
     from lerobot.policies.utils import prepare_observation_for_inference
 
     policy, pre, post = _robot_policy(device, **overrides)
-    variants = {"onednn": policy, "nn_linear": copy.deepcopy(policy)} if compare_linear else {"default": policy}
+    variants = _linear_twins(policy) if compare_linear else {"default": policy}
     rng = np.random.default_rng(0)
     times: dict[str, list[float]] = {name: [] for name in variants}
     for each in variants.values():
@@ -210,13 +211,12 @@ def _deploy_latency(device: str, ticks: int, warmup: int, compare_linear: bool =
                    for c in ROBOT_CAMERAS}
             raw["observation.state"] = rng.uniform(-100, 100, len(ROBOT_JOINTS)).astype(np.float32)
             for name, each in variants.items():
-                with _linear_path(name == "onednn") if compare_linear else contextlib.nullcontext():
-                    _sync(device)
-                    start = time.perf_counter()
-                    observation = prepare_observation_for_inference(dict(raw), torch.device(device), "pick up the cube",
-                                                                    "so100")
-                    post(each.select_action(pre(observation))).cpu()
-                    _sync(device)
+                _sync(device)
+                start = time.perf_counter()
+                observation = prepare_observation_for_inference(dict(raw), torch.device(device), "pick up the cube",
+                                                                "so100")
+                post(each.select_action(pre(observation))).cpu()
+                _sync(device)
                 if i >= warmup:
                     times[name].append((time.perf_counter() - start) * 1e3)
     rows = {name: _tick_row(t) for name, t in times.items()}
@@ -241,11 +241,9 @@ def _train_setup(config: RT1Config, batch_size: int, device: str, hw,
     leaves the overhanging depthwise weight gradients to oneDNN)."""
     settings = settings or {}
     torch.manual_seed(0)
-    policy = RT1Policy(config).to(device).train()
     if not settings.get("tap_grad", True):
-        for module in policy.modules():
-            if isinstance(module, RT1Conv2d):
-                module.cpu_tap_grad = False
+        config = dataclasses.replace(config, cpu_depthwise_tap_grad=False)
+    policy = RT1Policy(config).to(device).train()
     preset = config.get_optimizer_preset()
     preset.fused = settings.get("fused", preset.fused)
     optimizer = preset.build(policy.parameters())
@@ -523,11 +521,11 @@ def _compile_cache_compare(device: str, overrides: dict, action_dim: int, batch_
     an evaluation on the same machine does (inductor's FX-graph and AOTAutograd caches, on by default)."""
     rows = {}
     with tempfile.TemporaryDirectory(prefix="rt1_inductor_cache_") as cache:
-        env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache, "LEROBOT_RT1_COMPILE_BACKEND": backend}
+        env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache}
         code = (f"import json, sys; sys.path.insert(0, {str(HERE)!r}); from benchmark import _compile_child; "
                 f"_compile_child({device!r}, json.loads(sys.argv[1]), {action_dim}, {batch_size}, {steps})")
         for name in ("empty_cache", "warm_cache"):
-            rows[name] = _child_json(code, json.dumps(overrides), env=env)
+            rows[name] = _child_json(code, json.dumps({**overrides, "compile_backend": backend}), env=env)
         cache_mb = sum(f.stat().st_size for f in Path(cache).rglob("*") if f.is_file()) / 2**20
     return {"batch_size": batch_size, **rows, "cache_mb": round(cache_mb, 1)}
 
@@ -547,7 +545,7 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
             **({"native_bf16": cpu_has_fast_bfloat16(), "cpu_flags": _cpu_flags(),
                 "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
                 "isa_caps": {k: os.environ[k] for k in ISA_CAPS if k in os.environ},
-                "onednn_linear": cpu_linear.onednn_linear_pays()} if device == "cpu" else {}),
+                "onednn_linear": cpu_features.onednn_linear_pays()} if device == "cpu" else {}),
             "torch": torch.__version__,
         },
         # the select_action sections' model (the deploy section describes its own robot and cameras)

@@ -14,8 +14,6 @@ Two binning rules are offered:
   bin's lower edge (exactly +1 for the last token). Round-trip error up to one bin.
 """
 
-from __future__ import annotations
-
 import torch
 from torch import Tensor
 

@@ -6,8 +6,6 @@ left unchanged. Here the padding is a fraction of the frame size, so any resolut
 frames of one sample's history get the same shift.
 """
 
-from __future__ import annotations
-
 import torch
 import torch.nn.functional as F
 from torch import Tensor

@@ -1,27 +1,21 @@
 """Configuration of the RT-1 policy (``--policy.type=rt1``): RT-1's model and its training recipe."""
 
-from __future__ import annotations
-
-import json
-import logging
-import platform
-import tempfile
 from dataclasses import dataclass, field
-from functools import cache
 from pathlib import Path
 from typing import Any
 
 import torch
-from huggingface_hub.constants import CONFIG_NAME
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import FeatureType
-from lerobot.optim import AdamConfig, OptimizerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
+
+from lerobot_rt1.cpu_features import cpu_has_fast_bfloat16, say_amp_falls_back_to_float32
+from lerobot_rt1.optim import RT1AdamConfig
 
 # The allowed values of the string fields (the modules that implement them check them too).
 BINNING_RULES = ("uniform", "rt1_official")  # action_tokenizer.py
 PADDING_MODES = ("tf_same", "symmetric")  # film_efficientnet.py
-STRIDE_CONTROLS = ("every_tick", "hold")  # history.py / RT1Policy
+STRIDE_CONTROLS = ("every_tick", "hold")  # RT1Policy
 FEED_FORWARD_TYPES = ("linear", "gelu", "swiglu")  # transformer.py
 HISTORY_WARMUPS = ("repeat_first", "grow")  # history.py
 DISCRETE_DECODINGS = ("classes", "rt1_official")  # action_tokenizer.py / RT1Policy
@@ -32,38 +26,15 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
-@OptimizerConfig.register_subclass("rt1_adam")
-@dataclass
-class RT1AdamConfig(AdamConfig):
-    """LeRobot's ``adam`` plus torch's ``fused`` switch. None (the preset): fused, one kernel over all
-    parameters, wherever torch has that kernel for them (CPU and CUDA floats); the same update as the
-    per-parameter loop up to rounding. True / False force it on / off."""
+def token_grid(image_size: tuple[int, int], padding: str) -> tuple[int, int]:
+    """(h, w) of the output grid: EfficientNet halves the size five times (stem + 4 stride-2 stages),
+    rounding down with ``tf_same`` padding and up with ``symmetric`` padding (300 -> 9 or 10)."""
+    def shrink(size: int) -> int:
+        for _ in range(5):
+            size = size // 2 if padding == "tf_same" else -(-size // 2)
+        return size
 
-    fused: bool | None = None
-
-    def build(self, params) -> torch.optim.Optimizer:
-        params = list(params)
-        fused = self.fused
-        if fused is None:
-            tensors = [p for group in params for p in (group["params"] if isinstance(group, dict) else [group])]
-            fused = bool(tensors) and all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in tensors)
-        return torch.optim.Adam(params, lr=self.lr, betas=self.betas, eps=self.eps, weight_decay=self.weight_decay,
-                                fused=fused or None)
-
-
-@cache
-def cpu_has_fast_bfloat16() -> bool:
-    """True where this CPU computes bfloat16 natively (AVX-512 BF16 or AMX on x86, BF16 on Arm); elsewhere
-    oneDNN emulates it and autocast is several times slower than float32."""
-    if platform.machine().lower() in ("x86_64", "amd64", "i386", "i686"):
-        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
-    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-
-
-@cache
-def _say_amp_falls_back_to_float32() -> None:
-    logging.warning("RT-1: use_amp=true, but this CPU has no native bfloat16 (AVX-512 BF16 / AMX), where autocast "
-                    "is several times slower than float32: training and acting in float32.")
+    return shrink(image_size[0]), shrink(image_size[1])
 
 
 @PreTrainedConfig.register_subclass("rt1")
@@ -106,11 +77,13 @@ class RT1Config(PreTrainedConfig):
             such as PushT under ``lerobot-eval``: ``--policy.instruction="push the T"``). None: the training
             data's task when it had one; a policy trained on several tasks then refuses, saying how to give one.
         use_state: add one ``observation.state`` token per frame (RT-1 uses images only).
-        action_names: what each action dim is (saved with the policy: the training data's names of ``action``
-            when it has a flat list of them; a converted Google checkpoint's 11 spec entries); empty: unnamed.
-        dataset_fps / dataset_tasks: the training data's fps and task strings, saved with a policy trained on a dataset
-            (None / empty for a policy made without a dataset). The policy server checks a robot's fps against
-            ``dataset_fps``; a single-task policy given no instruction takes its one task (see ``instruction``).
+        action_feature_names: what each action dim is: LeRobot's own field (``make_policy`` fills it from the
+            training data's ``action`` names; ``lerobot-rollout`` orders a robot's actions by it); a converted
+            Google checkpoint's 11 spec entries. None: unnamed.
+        dataset_fps / dataset_tasks: the training data's fps and task strings, recorded in the config when the
+            policy is made for a dataset (None / empty for a policy made without one). The policy server checks
+            a robot's fps against ``dataset_fps``; a single-task policy given no instruction takes its one task
+            (see ``instruction``).
 
     Image tokenizer:
         vision_backbone: torchvision EfficientNet, ``efficientnet_b3`` as in RT-1 (b0..b7).
@@ -118,7 +91,7 @@ class RT1Config(PreTrainedConfig):
             scratch. ``from_pretrained`` never downloads them: the checkpoint holds every weight.
         image_size: (H, W) every frame is resized to (RT-1: 300x300, aspect not kept).
         image_mean / image_std: the encoder's input normalisation ``(x - mean) / std`` of [0, 1] frames
-            (ImageNet's; a converted Google checkpoint carries its own, see ``convert_tf``).
+            (ImageNet's; a converted Google checkpoint carries its own, see ``lerobot_rt1.google.convert``).
         batch_norm_eps: the backbone's BatchNorm epsilon; None keeps torchvision's (1e-5 for B0-B4). Keras,
             and so Google's checkpoints: 1e-3.
         backbone_padding: ``tf_same`` (Keras' asymmetric stride-2 padding, RT-1's 9x9 grid at 300x300) or
@@ -162,11 +135,22 @@ class RT1Config(PreTrainedConfig):
         optimizer_lr / optimizer_eps / optimizer_weight_decay / optimizer_grad_clip_norm: Adam (RT-1: lr 1e-4,
             eps 1e-7, no weight decay).
         compile_model: ``torch.compile`` the image encoder, TokenLearner and transformer for training and
-            ``select_action`` (parameter names, and so checkpoints, unchanged). The backend is inductor
-            unless ``LEROBOT_RT1_COMPILE_BACKEND`` names another.
+            ``select_action`` (parameter names, and so checkpoints, unchanged), with ``compile_backend``
+            (``inductor``; ``aot_eager`` only traces).
 
-    Mixed precision: LeRobot's ``use_amp`` trains (and acts) under bfloat16 autocast, the loss in float32.
-    On a CPU without native bfloat16 it trains in float32 instead and says so once.
+    Precision: LeRobot's ``use_amp`` trains under bfloat16 autocast, the loss in float32. On a CPU without
+    native bfloat16 (AVX-512 BF16 / AMX) it trains in float32 instead and says so once.
+        amp_when_acting: whether ``select_action`` also runs under autocast when ``use_amp`` is set (and
+            ``lerobot-eval`` wraps the rollout in it). None: on a GPU, not on a CPU, where batch-1 acting is
+            faster in float32 (``docs/performance.md``).
+
+    CPU speed (``cpu_speed.py``: the same numbers, computed faster on a CPU; None: on where measured to pay):
+        cpu_depthwise_tap_grad: stride-1 depthwise weight gradients tap by tap where the kernel overhangs the
+            map (frames below ~160 px; training).
+        cpu_float32_depthwise: 5x5 and stride-2 depthwise convs in float32 under CPU bfloat16 autocast.
+        cpu_fold_batchnorm: gradient-free evaluation through a BatchNorm-folded copy of the backbone (acting).
+        cpu_onednn_linear: the transformer's float32 inference through oneDNN's inner product (acting; automatic
+            on AMD and AVX2 CPUs).
     """
 
     # Inputs and outputs.
@@ -186,7 +170,7 @@ class RT1Config(PreTrainedConfig):
     instruction_embedder_path: str | None = None
     instruction: str | None = None
     use_state: bool = False
-    action_names: list[str] = field(default_factory=list)
+    action_feature_names: list[str] | None = None
     dataset_fps: float | None = None
     dataset_tasks: list[str] = field(default_factory=list)
 
@@ -230,6 +214,14 @@ class RT1Config(PreTrainedConfig):
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
     compile_model: bool = False
+    compile_backend: str = "inductor"
+
+    # Precision and CPU speed.
+    amp_when_acting: bool | None = None
+    cpu_depthwise_tap_grad: bool | None = None
+    cpu_float32_depthwise: bool | None = None
+    cpu_fold_batchnorm: bool | None = None
+    cpu_onednn_linear: bool | None = None
 
     def __post_init__(self):
         super().__post_init__()
@@ -293,8 +285,6 @@ class RT1Config(PreTrainedConfig):
     def tokens_per_image(self) -> int:
         if self.use_token_learner:
             return self.num_image_tokens
-        from lerobot_rt1.film_efficientnet import token_grid  # (torchvision: only when needed)
-
         h, w = token_grid(self.image_size, self.backbone_padding)
         return h * w
 
@@ -326,8 +316,9 @@ class RT1Config(PreTrainedConfig):
             )
         if len(self.action_feature.shape) != 1:
             raise ValueError(f"`{ACTION}` must be a vector, got shape {self.action_feature.shape}.")
-        if self.action_names and len(self.action_names) != self.action_dim:
-            raise ValueError(f"`action_names` names {len(self.action_names)} dims; `{ACTION}` has {self.action_dim}.")
+        names = self.action_feature_names
+        if names and len(names) != self.action_dim:
+            raise ValueError(f"`action_feature_names` names {len(names)} dims; `{ACTION}` has {self.action_dim}.")
         if self.action_token_order and sorted(self.action_token_order) != list(range(self.action_dim)):
             raise ValueError(f"`action_token_order` must be a permutation of the {self.action_dim} action dims "
                              f"0..{self.action_dim - 1}, got {self.action_token_order}.")
@@ -363,9 +354,19 @@ class RT1Config(PreTrainedConfig):
         if not self.use_amp:
             return False
         if torch.device(self.device or "cpu").type == "cpu" and not cpu_has_fast_bfloat16():
-            _say_amp_falls_back_to_float32()
+            say_amp_falls_back_to_float32()
             return False
         return True
+
+    @property
+    def amp_acting(self) -> bool:
+        """Whether ``select_action`` runs under autocast: ``amp_in_effect`` and ``amp_when_acting`` (None: on a
+        GPU only)."""
+        if not self.amp_in_effect:
+            return False
+        if self.amp_when_acting is not None:
+            return self.amp_when_acting
+        return torch.device(self.device or "cpu").type != "cpu"
 
     @property
     def dtype(self) -> str:
@@ -392,61 +393,13 @@ class RT1Config(PreTrainedConfig):
         return None
 
     @classmethod
-    def from_pretrained(cls, pretrained_name_or_path: str | Path, **kwargs: Any) -> RT1Config:
-        """LeRobot's ``PreTrainedConfig.from_pretrained`` (same arguments, ``cli_overrides`` included) after
-        ``upgrade_saved_fields``: a config saved by an earlier version of this plugin loads as today's."""
-        hub = {k: kwargs[k] for k in _HUB_ARGUMENTS if k in kwargs}
-        saved = json.loads(Path(_config_file(pretrained_name_or_path, hub)).read_text())
-        upgraded = upgrade_saved_fields(saved)
-        if upgraded == saved:
-            config = PreTrainedConfig.from_pretrained(pretrained_name_or_path, **kwargs)
-        else:
-            with tempfile.TemporaryDirectory() as folder:
-                (Path(folder) / CONFIG_NAME).write_text(json.dumps(upgraded))
-                config = PreTrainedConfig.from_pretrained(folder, cli_overrides=kwargs.get("cli_overrides", []))
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, **kwargs: Any) -> "RT1Config":
+        """LeRobot's ``PreTrainedConfig.from_pretrained`` (same arguments, ``cli_overrides`` included); a
+        checkpoint folder saved by lerobot_policy_rt1 0.1 loads as today's (``legacy.upgrade_saved_fields``)."""
+        from lerobot_rt1.legacy import upgraded_config_folder
+
+        with upgraded_config_folder(pretrained_name_or_path) as folder:
+            config = PreTrainedConfig.from_pretrained(folder, **kwargs)
         if not isinstance(config, RT1Config):
             raise ValueError(f"{pretrained_name_or_path} holds a `{config.type}` policy, not RT-1.")
         return config
-
-
-# ---- configs saved by earlier versions ---------------------------------------------------------------
-
-RENAMED_FIELDS = {"use_compile": "compile_model"}
-"""Saved field name -> today's name."""
-
-DROPPED_FIELDS = ("compile_backend", "cpu_keep_freed_memory", "cpu_depthwise_tap_grad", "optimizer_fused")
-"""Fields earlier versions saved that chose how the CPU computes, not what: ignored on load (the tap-by-tap
-depthwise gradient and fused Adam are automatic, the allocator and compile backend environment settings)."""
-
-
-_HUB_ARGUMENTS = ("force_download", "resume_download", "proxies", "token", "cache_dir", "local_files_only",
-                  "revision")
-
-
-def _config_file(pretrained_name_or_path: str | Path, hub: dict[str, Any]) -> str:
-    """The ``config.json`` of a checkpoint folder, or of a Hub repo (from the Hub's cache when offline)."""
-    folder = Path(pretrained_name_or_path)
-    if not folder.is_dir() and (folder.is_absolute() or str(pretrained_name_or_path).startswith(".")):
-        raise FileNotFoundError(f"No {CONFIG_NAME} in {folder}: no such folder.")
-    if folder.is_dir():
-        if not (folder / CONFIG_NAME).is_file():
-            raise FileNotFoundError(f"No {CONFIG_NAME} in {folder}: not a saved policy folder (pretrained_model).")
-        return str(folder / CONFIG_NAME)
-    from huggingface_hub import hf_hub_download
-
-    return hf_hub_download(repo_id=str(pretrained_name_or_path), filename=CONFIG_NAME, **hub)
-
-
-def upgrade_saved_fields(saved: dict[str, Any]) -> dict[str, Any]:
-    """A saved RT-1 config (``config.json``, or the ``policy`` of ``train_config.json``) with the fields of
-    earlier versions renamed or dropped. ``RT1Config.from_pretrained`` (and so ``RT1Policy.from_pretrained``)
-    applies it on load; ``python -m lerobot_rt1.upgrade_checkpoint`` writes it into a checkpoint folder for
-    LeRobot's own loaders (``lerobot-eval --policy.path``, ``lerobot-train --resume``)."""
-    saved = dict(saved)
-    for old, new in RENAMED_FIELDS.items():
-        if old in saved:
-            value = saved.pop(old)
-            saved.setdefault(new, value)
-    for old in DROPPED_FIELDS:
-        saved.pop(old, None)
-    return saved

@@ -1,7 +1,5 @@
 """FiLM: feature-wise linear modulation of a feature map by a context vector (Perez et al. 2018)."""
 
-from __future__ import annotations
-
 import torch
 from torch import Tensor, nn
 

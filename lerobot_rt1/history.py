@@ -4,8 +4,6 @@ Shapes: B environments, T = ``n_obs_steps`` frames, N tokens per frame, D token 
 S = ``history_stride`` (control ticks from one history frame to the next).
 """
 
-from __future__ import annotations
-
 import torch
 from torch import Tensor
 

@@ -8,8 +8,6 @@ TF-Hub folder with TensorFlow (``instruction_embedder="tfhub"``), or the vectors
 (``instruction_key``).
 """
 
-from __future__ import annotations
-
 import threading
 from pathlib import Path
 
@@ -92,7 +90,8 @@ _shared: dict[tuple[str, str | None], InstructionEmbedder] = {}
 
 
 def shared_embedder(kind: str = "use_multilingual_v3", path: str | Path | None = None) -> InstructionEmbedder:
-    """One embedder per (kind, folder) in the process, so every pipeline shares the model and its cache.
+    """One embedder per (kind, folder) in the process, so every pipeline shares the model and its cache
+    (``release_embedders`` frees them).
     ``kind``: ``use_multilingual_v3`` (packaged) or ``tfhub`` (``path``: its local folder)."""
     if kind == "tfhub" and path is None:
         raise ValueError("instruction_embedder='tfhub' needs instruction_embedder_path, the local folder of a "
@@ -101,3 +100,8 @@ def shared_embedder(kind: str = "use_multilingual_v3", path: str | Path | None =
     if key not in _shared:
         _shared[key] = TFHubEmbedder(path) if kind == "tfhub" else InstructionEmbedder()
     return _shared[key]
+
+
+def release_embedders() -> None:
+    """Forget every shared embedder, its model and its cached vectors (the next call loads them again)."""
+    _shared.clear()

@@ -1,24 +1,26 @@
-"""RT-1's part of a checkpoint's model card: how this checkpoint differs from RT-1, and its evaluation.
+"""RT-1's part of a checkpoint's model card: its inputs and outputs, how it differs from a new RT-1, and its
+evaluation.
 
 ``push_to_hub`` uploads LeRobot's card (``PreTrainedPolicy.generate_model_card``: dataset, fps, tasks,
 training steps) with this section added. ``python -m lerobot_rt1.model_card --checkpoint DIR
 [--eval-info eval_info.json --env "..."]`` writes a checkpoint folder's ``README.md`` for an upload by hand:
-Hub metadata, this section and ``lerobot-eval``'s results. Offline: nothing here touches the network.
+Hub metadata (``huggingface_hub.ModelCardData``, with ``lerobot-eval``'s success rate as an ``EvalResult``),
+this section and the evaluation. Offline: nothing here touches the network.
 """
-
-from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
 from pathlib import Path
 
+from huggingface_hub import EvalResult, ModelCard, ModelCardData
+
 from lerobot_rt1.configuration_rt1 import RT1Config
 
 # Fields that describe the run or the machine, not the model.
 _NOT_ARCHITECTURE = {"input_features", "output_features", "device", "push_to_hub", "repo_id", "private", "tags",
                      "license", "pretrained_path", "pretrained_revision", "use_peft", "dataset_fps", "dataset_tasks",
-                     "action_names"}
+                     "action_feature_names"}
 
 CITATION = """@article{brohan2022rt1,
   title   = {RT-1: Robotics Transformer for Real-World Control at Scale},
@@ -28,8 +30,8 @@ CITATION = """@article{brohan2022rt1,
 }"""
 
 
-def differences_from_rt1(config: RT1Config) -> list[tuple[str, object, object]]:
-    """(field, this config's value, RT-1's default) for every model field that differs."""
+def differences_from_default(config: RT1Config) -> list[tuple[str, object, object]]:
+    """(field, this config's value, ``RT1Config()``'s) for every model field that differs."""
     default = RT1Config(device="cpu")
     rows = []
     for f in dataclasses.fields(RT1Config):
@@ -54,18 +56,18 @@ def _value(v: object) -> str:
 
 
 def rt1_section(config: RT1Config, evaluation: dict | None = None) -> str:
-    """Markdown: what RT-1 is, this checkpoint's inputs and outputs, the fields that differ from RT-1's
-    published configuration and, with ``evaluation`` (a ``lerobot-eval`` ``eval_info.json``, with an
-    optional ``env`` label), its results."""
+    """Markdown: what RT-1 is, this checkpoint's inputs and outputs, the fields that differ from a new
+    ``RT1Config`` (what ``--policy.type=rt1`` starts from) and, with ``evaluation`` (a ``lerobot-eval``
+    ``eval_info.json``, with an optional ``env`` label), its results."""
     cameras = ", ".join(f"`{k}` {tuple(v.shape)}" for k, v in config.image_features.items()) or "none"
     state = f"`observation.state` {tuple(config.robot_state_feature.shape)}" if config.use_state else "not used"
     instruction = "the `task` string" if config.instruction_key is None else f"`{config.instruction_key}`"
     lines = [
         "## RT-1", "",
         "Robotics Transformer 1 (Brohan et al. 2022, [arXiv:2212.06817](https://arxiv.org/abs/2212.06817)) through "
-        "the `lerobot_policy_rt1` plugin (`pip install lerobot_policy_rt1`; `RT1Policy.from_pretrained`, "
-        "`lerobot-eval --policy.path=...`). Each camera frame goes through a FiLM-EfficientNet conditioned on the "
-        "instruction (Universal Sentence Encoder, 512-d), TokenLearner compresses it to a few tokens, and a "
+        "the `lerobot_policy_rt1` plugin for LeRobot (install it from its source, `pip install -e .` in a clone; "
+        "then `RT1Policy.from_pretrained`, `lerobot-eval --policy.path=...`). Each camera frame goes through a "
+        "FiLM-EfficientNet conditioned on the instruction (Universal Sentence Encoder, 512-d), TokenLearner compresses it to a few tokens, and a "
         f"decoder-only transformer over {config.n_obs_steps} frames predicts one of {config.num_bins} tokens per "
         "action dimension.", "",
         f"- cameras: {cameras}, resized to {tuple(config.image_size)}",
@@ -74,13 +76,14 @@ def rt1_section(config: RT1Config, evaluation: dict | None = None) -> str:
         f"- action: {config.action_dim}-d, {config.num_bins} bins per dimension ({config.action_binning} binning)",
         "",
     ]
-    diffs = differences_from_rt1(config)
+    diffs = differences_from_default(config)
     if diffs:
-        lines += ["Fields that differ from RT-1's published configuration (all others are RT-1's):", "",
-                  "| field | this checkpoint | RT-1 |", "|---|---|---|",
+        lines += ["Fields that differ from a new policy's (`RT1Config()`, what `--policy.type=rt1` starts from; "
+                  "docs/fidelity.md of the plugin says where those defaults follow the paper or Google's code):", "",
+                  "| field | this checkpoint | `RT1Config()` |", "|---|---|---|",
                   *[f"| `{name}` | {_value(mine)} | {_value(theirs)} |" for name, mine, theirs in diffs]]
     else:
-        lines.append("RT-1's published configuration, unchanged.")
+        lines.append("A new policy's configuration (`RT1Config()`), unchanged.")
     if evaluation:
         overall = evaluation.get("overall", evaluation)
         env = f" in `{evaluation['env']}`" if evaluation.get("env") else ""
@@ -97,6 +100,23 @@ def rt1_section(config: RT1Config, evaluation: dict | None = None) -> str:
     return "\n".join(lines)
 
 
+def model_card(config: RT1Config, title: str, intro: str = "", dataset: str | None = None,
+               evaluation: dict | None = None) -> ModelCard:
+    """A Hub model card: metadata (``ModelCardData``; ``lerobot-eval``'s success rate as an ``EvalResult``),
+    ``title``, ``intro`` and the RT-1 section."""
+    eval_results = None
+    if evaluation and "pc_success" in evaluation.get("overall", evaluation):
+        env = evaluation.get("env") or "simulation"
+        eval_results = [EvalResult(task_type="robotics", dataset_type=env, dataset_name=env, metric_type="success",
+                                   metric_name="success rate (%)",
+                                   metric_value=float(evaluation.get("overall", evaluation)["pc_success"]))]
+    data = ModelCardData(license=config.license or "apache-2.0", library_name="lerobot", pipeline_tag="robotics",
+                         tags=list(dict.fromkeys(["robotics", "lerobot", "rt1", *(config.tags or [])])),
+                         datasets=[dataset] if dataset else None, model_name="rt1", eval_results=eval_results)
+    body = "\n".join([f"# {title}", "", *([intro, ""] if intro else []), rt1_section(config, evaluation)])
+    return ModelCard(f"---\n{data.to_yaml()}\n---\n\n{body}")
+
+
 def write_model_card(checkpoint: Path, eval_info: Path | None = None, env: str | None = None) -> Path:
     """Write ``checkpoint/README.md``: Hub metadata (the dataset from ``train_config.json`` when present), the
     RT-1 section and, optionally, a ``lerobot-eval`` ``eval_info.json``."""
@@ -109,11 +129,8 @@ def write_model_card(checkpoint: Path, eval_info: Path | None = None, env: str |
         if not Path(eval_info).is_file():
             raise FileNotFoundError(f"--eval-info {eval_info}: no such file (lerobot-eval writes eval_info.json).")
         evaluation = {**json.loads(Path(eval_info).read_text()), **({"env": env} if env else {})}
-    tags = dict.fromkeys(["robotics", "lerobot", "rt1", *(config.tags or [])])
-    meta = ["---", f"license: {config.license or 'apache-2.0'}", "library_name: lerobot", "pipeline_tag: robotics",
-            "tags:", *[f"- {t}" for t in tags], *(["datasets:", f"- {dataset}"] if dataset else []), "---", ""]
     out = checkpoint / "README.md"
-    out.write_text("\n".join([*meta, "# RT-1 policy for LeRobot", "", rt1_section(config, evaluation)]))
+    model_card(config, "RT-1 policy for LeRobot", dataset=dataset, evaluation=evaluation).save(out)
     return out
 
 

@@ -13,13 +13,8 @@ One batch's path: cameras (B, T, 3, H, W) and the instruction embedding (B, 512)
 -> sequence of T x (N image tokens + A action slots) -> transformer -> logits (B, T, A, V).
 """
 
-from __future__ import annotations
-
 import contextlib
-import dataclasses
 import logging
-import os
-from functools import cache
 from pathlib import Path
 
 import safetensors
@@ -32,9 +27,11 @@ from torch import Tensor, nn
 from lerobot_rt1.action_tokenizer import ActionTokenizer
 from lerobot_rt1.augmentation import random_shift
 from lerobot_rt1.configuration_rt1 import RT1Config
+from lerobot_rt1.cpu_speed import apply_cpu_speedups
 from lerobot_rt1.film_efficientnet import FiLMEfficientNet
 from lerobot_rt1.history import FrameHistory, pad_window
-from lerobot_rt1.instruction_embedding import EMBEDDING_DIM
+from lerobot_rt1.instruction_embedding import EMBEDDING_DIM, shared_embedder
+from lerobot_rt1.legacy import warn_if_legacy
 from lerobot_rt1.token_learner import TokenLearner
 from lerobot_rt1.transformer import Transformer, rt1_attention_mask
 
@@ -45,12 +42,7 @@ OBS_NO_INSTRUCTION = "observation.language.missing"
 """Batch key of a (B,) bool mask the preprocessor writes when some observations came without a ``task``:
 the policy gives those its default instruction (``RT1Config.instruction``, or its one training task)."""
 
-
-
-def compile_backend() -> str:
-    """``torch.compile`` backend of ``compile_model``: inductor, unless ``LEROBOT_RT1_COMPILE_BACKEND`` names
-    another when the model is built (``aot_eager`` only traces: quick, for tests)."""
-    return os.environ.get("LEROBOT_RT1_COMPILE_BACKEND", "inductor")
+logger = logging.getLogger(__name__)
 
 
 class RT1(nn.Module):
@@ -104,11 +96,13 @@ class RT1(nn.Module):
         t = torch.arange(config.n_obs_steps)[:, None]
         k = torch.arange(self.action_dim)[None, :]
         self.register_buffer("readout_index", (t * step + self.tokens_per_frame - 1 + k).flatten(), persistent=False)
+        apply_cpu_speedups(self, config)
         if config.compile_model:
             # Compiled in place: parameter names, and so checkpoints, stay those of the eager model.
-            for part in (self.vision, self.token_learner, self.transformer):
+            self.vision.compile_network(backend=config.compile_backend)
+            for part in (self.token_learner, self.transformer):
                 if part is not None:
-                    part.compile(backend=compile_backend())
+                    part.compile(backend=config.compile_backend)
 
     def encode_frames(self, images: list[Tensor], instruction: Tensor, state: Tensor | None = None) -> Tensor:
         """Tokens of each frame, computed independently per frame.
@@ -186,26 +180,6 @@ def _check_same_action(config: RT1Config, saved: RT1Config, checkpoint: str) -> 
         )
 
 
-def _say_if_saved_by_an_earlier_version(checkpoint: str | Path) -> None:
-    """A warning, for a checkpoint folder whose files LeRobot's own loaders would read as an earlier version
-    wrote them (its preprocessor without today's frame formatting and observation check)."""
-    from lerobot_rt1.upgrade_checkpoint import needs_upgrade
-
-    if Path(checkpoint).is_dir() and needs_upgrade(Path(checkpoint)):
-        logging.warning("RT-1: %s was saved by an earlier version of lerobot_rt1; RT1Policy loads it, but for "
-                        "its preprocessor and LeRobot's command lines run `python -m lerobot_rt1.upgrade_checkpoint "
-                        "%s` once.", checkpoint, checkpoint)
-
-
-@cache
-def _embedded(text: str, kind: str, path: str | None) -> Tensor:
-    """The (512,) embedding of one instruction by the embedder ``kind`` (``path``: its folder), computed once
-    per process (a rollout without language asks for it at every step)."""
-    from lerobot_rt1.instruction_embedding import shared_embedder
-
-    return shared_embedder(kind, path)([text])[0]
-
-
 class RT1Policy(PreTrainedPolicy):
     """RT-1 as a LeRobot policy: preprocessed batches in, action tokens out (the postprocessor un-bins them).
 
@@ -218,18 +192,16 @@ class RT1Policy(PreTrainedPolicy):
     name = "rt1"
 
     def __init__(self, config: RT1Config, dataset_meta=None, backbone_weights: bool = True, **kwargs):
-        """``dataset_meta`` (from ``lerobot-train``): its fps and tasks are saved with the policy (in a copy of
-        ``config``). ``backbone_weights=False`` builds without ``pretrained_backbone_weights``, as
+        """``dataset_meta`` (``make_policy`` passes the training data's): its fps and tasks are recorded in
+        ``config`` (``dataset_fps``, ``dataset_tasks``), the config ``make_policy`` has just filled with the
+        data's features and ``action_feature_names``, so that ``config.json`` and ``train_config.json`` say
+        the same. ``backbone_weights=False`` builds without ``pretrained_backbone_weights``, as
         ``from_pretrained`` does."""
-        if dataset_meta is not None:  # saved with the checkpoint (a copy: the config passed in stays as it was)
+        if dataset_meta is not None:
             tasks = dataset_meta.tasks  # LeRobot's: a DataFrame indexed by the task strings
             tasks = tasks if callable(getattr(tasks, "index", None)) else tasks.index
-            names = (getattr(dataset_meta, "features", None) or {}).get(ACTION, {}).get("names")
-            named = isinstance(names, list) and all(isinstance(n, str) for n in names) and (
-                config.action_feature is None or len(names) == config.action_feature.shape[0])
-            config = dataclasses.replace(config, dataset_fps=float(dataset_meta.fps),
-                                         dataset_tasks=[str(task) for task in tasks],
-                                         action_names=list(names) if named else list(config.action_names))
+            config.dataset_fps = float(dataset_meta.fps)
+            config.dataset_tasks = [str(task) for task in tasks]
         super().__init__(config)
         config.validate_features()
         self.model = RT1(config, backbone_weights=backbone_weights)
@@ -247,6 +219,7 @@ class RT1Policy(PreTrainedPolicy):
         if config.discrete_action_decoding == "rt1_official":
             valid = torch.ones_like(valid)  # argmax over every token (the detokenizer reads a stray one as 0)
         self.register_buffer("valid_tokens", valid[order], persistent=False)
+        self._default_embedding: tuple[str, Tensor] | None = None  # (text, its embedding), made on first use
         self._use_stride(config.history_stride)
 
     def _use_stride(self, stride: int) -> None:
@@ -265,7 +238,7 @@ class RT1Policy(PreTrainedPolicy):
         data with ``history_stride=10`` served at 3 Hz: 1. A rate that does not divide into the spacing is
         an error naming both; without ``dataset_fps`` (a policy made without a dataset) nothing changes."""
         if self.config.dataset_fps is None:
-            logging.warning("RT-1: this checkpoint does not say its training fps; its history is used as saved "
+            logger.warning("RT-1: this checkpoint does not say its training fps; its history is used as saved "
                             "(history_stride=%d ticks).", self.config.history_stride)
             return self.stride
         spacing = self.config.history_stride / self.config.dataset_fps
@@ -318,7 +291,7 @@ class RT1Policy(PreTrainedPolicy):
                 f"This RT-1 takes its instruction as a precomputed {EMBEDDING_DIM}-d vector `{key}` "
                 "(instruction_key), missing from the batch. Give it, or let the preprocessor embed `task` with a "
                 "TF-Hub sentence encoder (instruction_embedder='tfhub' and instruction_embedder_path; a converted "
-                "Google checkpoint: `python -m lerobot_rt1.convert_tf ... --instruction-embedder-path DIR`)."
+                "Google checkpoint: `python -m lerobot_rt1.google.convert ... --instruction-embedder-path DIR`)."
             )
         instruction = batch[key]
         if instruction.dim() == 1:  # one unbatched embedding (custom keys are not batched by LeRobot)
@@ -354,7 +327,10 @@ class RT1Policy(PreTrainedPolicy):
                 "--task=\"...\" (lerobot-rollout, the robot client).")
         if text is None:
             text = self.config.dataset_tasks[0] if self.config.dataset_tasks else ""
-        return _embedded(text, self.config.instruction_embedder, self.config.instruction_embedder_path)
+        if self._default_embedding is None or self._default_embedding[0] != text:  # (asked at every step)
+            embedder = shared_embedder(self.config.instruction_embedder, self.config.instruction_embedder_path)
+            self._default_embedding = (text, embedder([text])[0])
+        return self._default_embedding[1]
 
     def _window(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         keys = [*self.config.image_features, ACTION_TOKENS] + ([OBS_STATE] if self.config.use_state else [])
@@ -400,8 +376,9 @@ class RT1Policy(PreTrainedPolicy):
         return tokens.index_select(axis, self.dim_order) if self.reorders else tokens
 
     def _precision(self) -> contextlib.AbstractContextManager:
-        """Float32 where ``use_amp`` falls back to it (``lerobot-eval`` wraps the rollout in autocast)."""
-        if self.config.use_amp and not self.config.amp_in_effect:
+        """Acting in float32 unless ``config.amp_acting`` (``lerobot-eval`` wraps the rollout in autocast when
+        ``use_amp`` is set)."""
+        if self.config.use_amp and not self.config.amp_acting:
             return torch.autocast(self.valid_tokens.device.type, enabled=False)
         return contextlib.nullcontext()
 
@@ -485,24 +462,26 @@ class RT1Policy(PreTrainedPolicy):
 
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: RT1Config | None = None,
-                        **kwargs) -> RT1Policy:
-        """LeRobot's loader, with four differences: a config saved by an earlier version loads
-        (``RT1Config.from_pretrained``); every key must match (``strict``), never a half-loaded policy; a
-        ``config`` passed in (``lerobot-eval`` builds it from the env) must have the checkpoint's action size;
-        and the backbone's ImageNet weights are never downloaded, since the checkpoint holds every weight."""
+                        strict: bool = True, **kwargs) -> "RT1Policy":
+        """LeRobot's loader, with three differences: a lerobot_policy_rt1 0.1 checkpoint loads
+        (``legacy``); a ``config`` passed in (``lerobot-eval`` builds it from the env) must have the
+        checkpoint's action size; and the backbone's ImageNet weights are never downloaded, since the
+        checkpoint holds every weight. ``strict`` (default True: every key must match, never a half-loaded
+        policy) is LeRobot's."""
         hub = {k: kwargs[k] for k in ("force_download", "resume_download", "proxies", "token", "cache_dir",
                                       "local_files_only", "revision") if k in kwargs}
-        saved = RT1Config.from_pretrained(pretrained_name_or_path, **hub)  # (configs of earlier versions too)
+        saved = RT1Config.from_pretrained(pretrained_name_or_path, **hub)
         if config is None:
             config = saved
         else:
             _check_same_action(config, saved, str(pretrained_name_or_path))
-        _say_if_saved_by_an_earlier_version(pretrained_name_or_path)
-        kwargs.update(strict=True, backbone_weights=False)
-        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+        warn_if_legacy(pretrained_name_or_path)
+        return super().from_pretrained(pretrained_name_or_path, config=config, strict=strict, backbone_weights=False,
+                                       **kwargs)
 
     @classmethod
-    def _load_as_safetensor(cls, model: RT1Policy, model_file: str, map_location: str, strict: bool) -> RT1Policy:
+    def _load_as_safetensor(cls, model: "RT1Policy", model_file: str, map_location: str, strict: bool
+                            ) -> "RT1Policy":
         """LeRobot's loader, its errors (a truncated file; keys or shapes that do not match the config) naming
         the file."""
         try:

@@ -17,86 +17,90 @@ it the machine can hold. RT-1 predicts one action per observation: ``--actions_p
 numbers it as the action after the one the observation follows, so the client performs every one.
 """
 
-from __future__ import annotations
-
+import dataclasses
+import inspect
 import logging
+import pickle  # nosec: LeRobot's async-inference protocol pickles its RemotePolicyConfig
 from concurrent import futures
 from dataclasses import asdict
 from pprint import pformat
 
 import draccus
 
-# What this server takes from LeRobot's, checked when it starts: (name, what it must be).
-_LEROBOT_NAMES = (
-    ("PolicyServer.SendPolicyInstructions", "reads SUPPORTED_POLICIES"),
-    ("PolicyServer._predict_action_chunk", "calls _time_action_chunk"),
-    ("PolicyServer._time_action_chunk", "takes (t_0, action_chunk, i_0)"),
-    ("TimedAction", "takes timestamp, timestep and action"),
-)
+# What this server takes from LeRobot's, checked when it starts.
+_SPEC_FIELDS = {"policy_type", "pretrained_name_or_path", "device", "lerobot_features", "actions_per_chunk",
+                "rename_map"}
 
 
 def _check_lerobot(policy_server) -> None:
-    """Fail in one line, naming LeRobot's version, if its policy server no longer has what RT-1's builds on."""
-    import inspect
-
+    """Fail in one line, naming LeRobot's version, if its policy server no longer has the names RT-1's builds
+    on: ``RemotePolicyConfig``'s fields, ``PolicyServer._time_action_chunk(t_0, action_chunk, i_0)`` (called
+    by ``_predict_action_chunk``) and ``TimedAction(timestamp, timestep, action)``."""
     import lerobot
 
     server = policy_server.PolicyServer
-
-    def names_used(function) -> tuple[str, ...]:
-        return getattr(getattr(function, "__code__", None), "co_names", ())
-
+    specs = getattr(policy_server, "RemotePolicyConfig", None)
     time_chunk = getattr(server, "_time_action_chunk", None)
+    predict = getattr(server, "_predict_action_chunk", None)
     found = {
-        "PolicyServer.SendPolicyInstructions": "SUPPORTED_POLICIES" in names_used(
-            getattr(server, "SendPolicyInstructions", None)),
-        "PolicyServer._predict_action_chunk": "_time_action_chunk" in names_used(
-            getattr(server, "_predict_action_chunk", None)),
-        "PolicyServer._time_action_chunk": callable(time_chunk)
+        "RemotePolicyConfig with " + ", ".join(sorted(_SPEC_FIELDS)): dataclasses.is_dataclass(specs)
+        and _SPEC_FIELDS <= {f.name for f in dataclasses.fields(specs)},
+        "PolicyServer._time_action_chunk(t_0, action_chunk, i_0)": callable(time_chunk)
         and list(inspect.signature(time_chunk).parameters)[1:] == ["t_0", "action_chunk", "i_0"],
-        "TimedAction": hasattr(policy_server, "TimedAction")
+        "PolicyServer._predict_action_chunk calling it": "_time_action_chunk" in getattr(
+            getattr(predict, "__code__", None), "co_names", ()),
+        "TimedAction(timestamp, timestep, action)": hasattr(policy_server, "TimedAction")
         and {"timestamp", "timestep", "action"} <= set(inspect.signature(policy_server.TimedAction).parameters),
     }
-    missing = [f"{name} ({what})" for name, what in _LEROBOT_NAMES if not found[name]]
+    missing = [name for name, ok in found.items() if not ok]
     if missing:
         raise RuntimeError(f"lerobot_rt1.policy_server needs LeRobot 0.6's policy server, but lerobot "
                            f"{lerobot.__version__} has no {'; no '.join(missing)}.")
 
 
 def _server_class():
-    """LeRobot's ``PolicyServer`` with ``rt1`` among the served types and RT-1's action numbering.
+    """LeRobot's ``PolicyServer``, also serving ``rt1`` (LeRobot's own list of served types is left as it is).
 
-    Two places lack a hook (upstream, a policy server that serves any registered policy type and a
-    setting to number a one-action chunk after the observed step would remove this class):
-    - the type check reads the module's ``SUPPORTED_POLICIES``: this class runs LeRobot's own
-      ``SendPolicyInstructions`` code against a copy of that list with ``rt1`` added (LeRobot's list
-      is left as it is);
-    - ``_time_action_chunk`` numbers RT-1's action one step later (see ``RT1PolicyServer``).
+    Two places lack a hook (upstream, a policy server that serves any registered policy type and a setting to
+    number a one-action chunk after the observed step would remove this class): an RT-1 the robot client asks
+    for is loaded here as LeRobot's server loads its own types (``from_pretrained``, then the checkpoint's
+    processors with the client's device and rename map), its history then set for the server's fps; and
+    ``_time_action_chunk`` numbers RT-1's action one step later (see ``RT1PolicyServer``).
     """
-    import types
-
     from lerobot.async_inference import policy_server
+    from lerobot.policies import make_pre_post_processors
+    from lerobot.transport import services_pb2
 
     from lerobot_rt1.modeling_rt1 import RT1Policy
 
     _check_lerobot(policy_server)
-    lerobot_send = policy_server.PolicyServer.SendPolicyInstructions
-    served = [*policy_server.SUPPORTED_POLICIES, "rt1"]
-    send_with_rt1 = types.FunctionType(lerobot_send.__code__,
-                                       {**lerobot_send.__globals__, "SUPPORTED_POLICIES": served},
-                                       lerobot_send.__name__, lerobot_send.__defaults__, lerobot_send.__closure__)
 
     class RT1PolicyServer(policy_server.PolicyServer):
         """LeRobot's policy server, also serving ``rt1``; an RT-1 it loads gets its history set for the
         server's fps."""
 
         def SendPolicyInstructions(self, request, context):  # noqa: N802 (gRPC's name)
-            reply = send_with_rt1(self, request, context)
-            if isinstance(getattr(self, "policy", None), RT1Policy):
-                stride = self.policy.set_control_rate(self.config.fps)
-                self.policy.reset()
-                self.logger.info("RT-1 at %s Hz: a history frame every %d observation(s)", self.config.fps, stride)
-            return reply
+            specs = pickle.loads(request.data)  # nosec (as LeRobot's server reads it)
+            if not isinstance(specs, policy_server.RemotePolicyConfig) or specs.policy_type != RT1Policy.name:
+                return super().SendPolicyInstructions(request, context)
+            if not self.running:
+                self.logger.warning("Server is not running. Ignoring policy instructions.")
+                return services_pb2.Empty()
+            self.logger.info("Receiving policy instructions from %s | RT-1 from %s | device %s", context.peer(),
+                             specs.pretrained_name_or_path, specs.device)
+            self.device, self.policy_type = specs.device, specs.policy_type
+            self.lerobot_features, self.actions_per_chunk = specs.lerobot_features, specs.actions_per_chunk
+            self.policy = RT1Policy.from_pretrained(specs.pretrained_name_or_path).to(self.device)
+            device = {"device": self.device}
+            self.preprocessor, self.postprocessor = make_pre_post_processors(
+                self.policy.config, pretrained_path=specs.pretrained_name_or_path,
+                preprocessor_overrides={"device_processor": device,
+                                        "rename_observations_processor": {"rename_map": specs.rename_map}},
+                postprocessor_overrides={"device_processor": device})
+            stride = self.policy.set_control_rate(self.config.fps)
+            self.policy.reset()
+            self.logger.info("RT-1 at %s Hz: a history frame every %d observation(s)", self.config.fps, stride)
+            return services_pb2.Empty()
 
         def _time_action_chunk(self, t_0, action_chunk, i_0):
             """RT-1's action answers the observation taken after action ``i_0``: it is action ``i_0 + 1``

@@ -6,8 +6,6 @@ Pre:  rename -> the checkpoint's cameras and state size -> add batch dim -> devi
 Post: un-bin (tokens -> normalized float actions) -> unnormalize -> CPU.
 """
 
-from __future__ import annotations
-
 import copy
 from dataclasses import dataclass, field
 from typing import Any
@@ -16,6 +14,7 @@ import numpy as np
 import torch
 from lerobot.configs.types import FeatureType, PipelineFeatureType, PolicyFeature
 from lerobot.processor import (
+    ObservationProcessorStep,
     PolicyAction,
     PolicyActionProcessorStep,
     PolicyProcessorPipeline,
@@ -24,7 +23,7 @@ from lerobot.processor import (
 )
 from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
 from lerobot.processor.pipeline import EnvTransition, TransitionKey
-from lerobot.utils.constants import ACTION, ACTION_TOKENS, OBS_STATE
+from lerobot.utils.constants import ACTION, ACTION_TOKENS, OBS_IMAGE, OBS_STATE
 
 from lerobot_rt1.action_tokenizer import ActionTokenizer
 from lerobot_rt1.configuration_rt1 import RT1Config
@@ -55,7 +54,7 @@ def _device(observation: dict[str, Any]) -> torch.device:
 
 @ProcessorStepRegistry.register(name="rt1_instruction_embedding")
 @dataclass
-class RT1InstructionEmbeddingStep(ProcessorStep):
+class RT1InstructionEmbeddingStep(ObservationProcessorStep):
     """Embeds the ``task`` strings with the Universal Sentence Encoder into ``output_key`` (B, 512):
     ``observation.language.embedding``, or a policy's ``instruction_key`` when it takes precomputed vectors
     and a ``tfhub`` embedder may fill them in (observations that carry the vectors keep them).
@@ -92,26 +91,23 @@ class RT1InstructionEmbeddingStep(ProcessorStep):
             raise ValueError(f"`{self.task_key}` has {len(texts)} strings for a batch of {batch_size}.")
         return texts
 
-    def __call__(self, transition: EnvTransition) -> EnvTransition:
-        observation = dict(transition.get(TransitionKey.OBSERVATION) or {})
+    def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
         if self.output_key != OBS_INSTRUCTION and self.output_key in observation:
-            return transition  # precomputed vectors (``instruction_key``)
-        complementary = transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
+            return observation  # precomputed vectors (``instruction_key``)
+        complementary = self.transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
         texts = self._texts(complementary.get(self.task_key), _batch_size(observation))
         device = _device(observation)
         if self.embedder == "tfhub" and self.embedder_path is None:
             raise ValueError(
                 f"This RT-1 takes {EMBEDDING_DIM}-d instruction vectors `{self.output_key}` from a TF-Hub sentence "
                 "encoder (Google's checkpoints: Universal Sentence Encoder large v5); the observation has none and "
-                "no encoder folder is set. Give the vectors, or the folder: `python -m lerobot_rt1.convert_tf ... "
+                "no encoder folder is set. Give the vectors, or the folder: `python -m lerobot_rt1.google.convert ... "
                 "--instruction-embedder-path DIR`, or preprocessor_overrides={'rt1_instruction_embedding': "
                 "{'embedder_path': DIR}}.")
         observation[self.output_key] = shared_embedder(self.embedder, self.embedder_path)(texts).to(device)
         if not all(texts):
             observation[OBS_NO_INSTRUCTION] = torch.tensor([not text for text in texts], device=device)
-        new_transition = dict(transition)
-        new_transition[TransitionKey.OBSERVATION] = observation
-        return new_transition
+        return observation
 
     def get_config(self) -> dict[str, Any]:
         return {"task_key": self.task_key, "embedder": self.embedder, "embedder_path": self.embedder_path,
@@ -128,15 +124,14 @@ class RT1InstructionEmbeddingStep(ProcessorStep):
 
 @ProcessorStepRegistry.register(name="rt1_observation_check")
 @dataclass
-class RT1ObservationCheckStep(ProcessorStep):
+class RT1ObservationCheckStep(ObservationProcessorStep):
     """Before normalization: the observation has the checkpoint's cameras and state size, or an error names
     what the policy was trained with and what it was given (a robot with other cameras or joints)."""
 
     cameras: list[str] = field(default_factory=list)
     state_dim: int | None = None
 
-    def __call__(self, transition: EnvTransition) -> EnvTransition:
-        observation = transition.get(TransitionKey.OBSERVATION) or {}
+    def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
         given = sorted(k for k in observation if k.startswith("observation.images"))
         missing = [cam for cam in self.cameras if cam not in observation]
         if missing:
@@ -150,7 +145,7 @@ class RT1ObservationCheckStep(ProcessorStep):
                 f"`{OBS_STATE}` has {state.shape[-1]} values; the policy was trained with {self.state_dim} "
                 "(a robot with other joints than the training data's)."
             )
-        return transition
+        return observation
 
     def get_config(self) -> dict[str, Any]:
         return {"cameras": list(self.cameras), "state_dim": self.state_dim}
@@ -163,15 +158,17 @@ class RT1ObservationCheckStep(ProcessorStep):
 
 @ProcessorStepRegistry.register(name="rt1_image_format")
 @dataclass
-class RT1ImageFormatStep(ProcessorStep):
+class RT1ImageFormatStep(ObservationProcessorStep):
     """Camera frames as the model takes them: float in [0, 1], channels first. uint8 frames are scaled by
-    1/255 and channel-last ones (..., H, W, 3) are permuted; a frame that is not RGB is an error naming it."""
+    1/255 and channel-last ones (..., H, W, 3) are permuted; a frame that is not RGB is an error naming it.
+    ``cameras``: the policy's (empty, for a pipeline made before the policy's features were known: every
+    ``observation.image*`` key)."""
 
     cameras: list[str] = field(default_factory=list)
 
-    def __call__(self, transition: EnvTransition) -> EnvTransition:
-        observation = dict(transition.get(TransitionKey.OBSERVATION) or {})
-        for key in self.cameras:
+    def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
+        cameras = self.cameras or [key for key in observation if key.startswith(OBS_IMAGE)]
+        for key in cameras:
             image = observation.get(key)
             if not isinstance(image, torch.Tensor):
                 continue  # a missing camera: RT1ObservationCheckStep has named it
@@ -184,9 +181,7 @@ class RT1ImageFormatStep(ProcessorStep):
             elif not image.is_floating_point():
                 raise TypeError(f"Camera `{key}` must be float in [0, 1] or uint8, got {image.dtype}.")
             observation[key] = image
-        new_transition = dict(transition)
-        new_transition[TransitionKey.OBSERVATION] = observation
-        return new_transition
+        return observation
 
     def get_config(self) -> dict[str, Any]:
         return {"cameras": list(self.cameras)}
@@ -197,11 +192,24 @@ class RT1ImageFormatStep(ProcessorStep):
         return features
 
 
+def tokenizer_fields(config: RT1Config) -> dict[str, Any]:
+    """The action tokenizer and detokenizer steps' fields for ``config`` (``action_dim`` None while the
+    config's features are not known yet: the first action's size then)."""
+    return {
+        "action_dim": config.action_dim if config.action_feature is not None else None,
+        "num_bins": config.num_bins,
+        "discrete_action_dims": list(config.discrete_action_dims),
+        "discrete_action_classes": list(config.discrete_action_classes),
+        "binning": config.action_binning,
+        "discrete_decoding": config.discrete_action_decoding,
+    }
+
+
 @dataclass
 class _TokenizerConfig:
     """Fields shared by the tokenizer and detokenizer steps (their saved JSON config)."""
 
-    action_dim: int = 0
+    action_dim: int | None = None
     num_bins: int = 256
     discrete_action_dims: list[int] = field(default_factory=list)
     discrete_action_classes: list[int] = field(default_factory=list)
@@ -209,13 +217,18 @@ class _TokenizerConfig:
     discrete_decoding: str = "classes"
 
     def __post_init__(self):
-        self._tokenizer = ActionTokenizer(
-            self.action_dim,
-            self.num_bins,
-            dict(zip(self.discrete_action_dims, self.discrete_action_classes, strict=True)),
-            self.binning,
-            self.discrete_decoding,
-        )
+        self._tokenizers: dict[int, ActionTokenizer] = {}
+        if self.action_dim is not None:
+            self._tokenizer(self.action_dim)
+
+    def _tokenizer(self, action_dim: int) -> ActionTokenizer:
+        """The tokenizer of ``action_dim``-d actions (``self.action_dim``, when set, is the only size taken)."""
+        action_dim = self.action_dim if self.action_dim is not None else action_dim
+        if action_dim not in self._tokenizers:
+            self._tokenizers[action_dim] = ActionTokenizer(
+                action_dim, self.num_bins, dict(zip(self.discrete_action_dims, self.discrete_action_classes,
+                                                    strict=True)), self.binning, self.discrete_decoding)
+        return self._tokenizers[action_dim]
 
     def get_config(self) -> dict[str, Any]:
         return {
@@ -249,8 +262,9 @@ class RT1ActionTokenizerStep(_TokenizerConfig, ProcessorStep):
         complementary = dict(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
         if not bool(torch.isfinite(action).all()):
             raise ValueError(f"Non-finite values (NaN/inf) in `{ACTION}` {_locate_bad_rows(action, complementary)}.")
-        complementary[ACTION_TOKENS] = self._tokenizer.tokenize(action)
-        complementary[NUM_CLIPPED] = self._tokenizer.count_out_of_range(action)
+        tokenizer = self._tokenizer(action.shape[-1])
+        complementary[ACTION_TOKENS] = tokenizer.tokenize(action)
+        complementary[NUM_CLIPPED] = tokenizer.count_out_of_range(action)
         new_transition = dict(transition)
         new_transition[TransitionKey.COMPLEMENTARY_DATA] = complementary
         return new_transition
@@ -283,7 +297,7 @@ class RT1ActionDetokenizerStep(_TokenizerConfig, PolicyActionProcessorStep):
             raise TypeError(
                 f"RT-1's postprocessor expects integer action tokens from the policy, got {action.dtype}."
             )
-        return self._tokenizer.detokenize(action)
+        return self._tokenizer(action.shape[-1]).detokenize(action)
 
 
 def _with_identity_stats(stats: dict | None, dims: list[int]) -> dict | None:
@@ -310,20 +324,17 @@ def make_rt1_pre_post_processors(
     PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
     PolicyProcessorPipeline[PolicyAction, PolicyAction],
 ]:
-    """The RT-1 preprocessor (``policy_preprocessor``) and postprocessor (``policy_postprocessor``)."""
+    """The RT-1 preprocessor (``policy_preprocessor``) and postprocessor (``policy_postprocessor``).
+
+    ``config`` without features yet (LeRobot builds processors before ``make_policy`` fills them) gives
+    pipelines that check no cameras or state size, format every ``observation.image*`` frame and tokenize
+    actions of the size they come with."""
     stats = _with_identity_stats(dataset_stats, list(config.discrete_action_dims))
     # LeRobot's default steps; a precomputed instruction embedding (``instruction_key``) is not normalized
     view = copy.copy(config)
-    view.input_features = {k: v for k, v in config.input_features.items() if k != config.instruction_key}
+    view.input_features = {k: v for k, v in (config.input_features or {}).items() if k != config.instruction_key}
+    view.output_features = dict(config.output_features or {})
     default = make_default_policy_processor_steps(view, stats)
-    tokenizer_config = {
-        "action_dim": config.action_dim,
-        "num_bins": config.num_bins,
-        "discrete_action_dims": list(config.discrete_action_dims),
-        "discrete_action_classes": list(config.discrete_action_classes),
-        "binning": config.action_binning,
-        "discrete_decoding": config.discrete_action_decoding,
-    }
     state = config.robot_state_feature
     input_steps: list[ProcessorStep] = [
         default.rename_observations,
@@ -338,8 +349,9 @@ def make_rt1_pre_post_processors(
         input_steps.append(RT1InstructionEmbeddingStep(**embedder))
     elif config.instruction_embedder == "tfhub":
         input_steps.append(RT1InstructionEmbeddingStep(**embedder, output_key=config.instruction_key))
-    input_steps.append(RT1ActionTokenizerStep(**tokenizer_config))
-    output_steps: list[ProcessorStep] = [RT1ActionDetokenizerStep(**tokenizer_config), default.unnormalize,
+    tokenizer = tokenizer_fields(config)
+    input_steps.append(RT1ActionTokenizerStep(**tokenizer))
+    output_steps: list[ProcessorStep] = [RT1ActionDetokenizerStep(**tokenizer), default.unnormalize,
                                          default.to_cpu]
     return make_policy_processor_pipelines(input_steps, output_steps)
 

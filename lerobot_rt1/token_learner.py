@@ -1,7 +1,5 @@
 """TokenLearner (Ryoo et al. 2021) as used by RT-1: 81 spatial tokens -> 8 learned tokens per image."""
 
-from __future__ import annotations
-
 from torch import Tensor, nn
 
 

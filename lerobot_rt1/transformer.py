@@ -3,14 +3,24 @@
 Shapes: B batch, L sequence length (T frames x (N image tokens + A action slots)), D model width.
 """
 
-from __future__ import annotations
-
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from lerobot_rt1.configuration_rt1 import FEED_FORWARD_TYPES
-from lerobot_rt1.cpu_linear import RT1Linear
+
+
+class Linear(nn.Linear):
+    """``nn.Linear`` that can also compute a slice of its outputs: the last block computes the queries of the
+    readout positions only, from the first rows of the fused q/k/v weight."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        """(..., in_features) -> (..., out_features)."""
+        return self.project(x)
+
+    def project(self, x: Tensor, rows: slice = slice(None)) -> Tensor:
+        """x (..., in_features) through the output rows ``rows`` of the layer: (..., len(rows))."""
+        return F.linear(x, self.weight[rows], None if self.bias is None else self.bias[rows])
 
 
 def rt1_attention_mask(num_frames: int, tokens_per_frame: int, action_dim: int, autoregressive: bool) -> Tensor:
@@ -38,8 +48,8 @@ class SelfAttention(nn.Module):
     def __init__(self, dim: int, num_heads: int, head_dim: int, dropout: float):
         super().__init__()
         self.num_heads, self.head_dim, self.dropout = num_heads, head_dim, dropout
-        self.qkv = RT1Linear(dim, 3 * num_heads * head_dim)
-        self.out = RT1Linear(num_heads * head_dim, dim)
+        self.qkv = Linear(dim, 3 * num_heads * head_dim)
+        self.out = Linear(num_heads * head_dim, dim)
 
     def forward(self, x: Tensor, mask: Tensor, rows: Tensor | None = None) -> Tensor:
         """x: (B, L, D), mask: (L, L) bool -> (B, L, D); with ``rows`` (R,) only those queries -> (B, R, D)."""
@@ -69,13 +79,13 @@ class FeedForward(nn.Module):
             raise ValueError(f"Unknown feed_forward {kind!r}; expected one of {FEED_FORWARD_TYPES}.")
         self.kind = kind
         if kind == "linear":
-            self.fc = RT1Linear(dim, dim)
+            self.fc = Linear(dim, dim)
         elif kind == "gelu":
-            self.fc = RT1Linear(dim, hidden_dim)
-            self.proj = RT1Linear(hidden_dim, dim)
+            self.fc = Linear(dim, hidden_dim)
+            self.proj = Linear(hidden_dim, dim)
         else:
-            self.fc = RT1Linear(dim, 2 * hidden_dim)
-            self.proj = RT1Linear(hidden_dim, dim)
+            self.fc = Linear(dim, 2 * hidden_dim)
+            self.proj = Linear(hidden_dim, dim)
 
     def forward(self, x: Tensor) -> Tensor:
         if self.kind == "linear":
@@ -127,12 +137,12 @@ class Transformer(nn.Module):
         token_dim: int | None = None,
     ):
         super().__init__()
-        self.token_proj = RT1Linear(token_dim or dim, dim)
+        self.token_proj = Linear(token_dim or dim, dim)
         self.position = nn.Embedding(max_len, dim)
         self.blocks = nn.ModuleList(
             Block(dim, num_heads, head_dim, ff_dim, ff_kind, dropout) for _ in range(num_layers)
         )
-        self.head = RT1Linear(dim, vocab_size)
+        self.head = Linear(dim, vocab_size)
 
     def forward(self, tokens: Tensor, mask: Tensor, readout: Tensor | None = None) -> Tensor:
         """tokens: (B, L, E), L <= max_len; mask: (L, L) bool -> logits (B, L, vocab_size).

@@ -15,8 +15,6 @@ and writes to ``--out``:
 - with ``--video``, ``attention.mp4``: the attention maps of every frame.
 """
 
-from __future__ import annotations
-
 import argparse
 import json
 from dataclasses import dataclass
@@ -26,7 +24,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from lerobot_rt1.film_efficientnet import token_grid
+from lerobot_rt1.configuration_rt1 import token_grid
 from lerobot_rt1.modeling_rt1 import RT1Policy
 
 
@@ -99,10 +97,20 @@ def bin_values(post, action_dim: int, num_bins: int) -> np.ndarray:
         return post(tokens.clone()).float().cpu().numpy()
 
 
+def _matplotlib():
+    """matplotlib (drawn on its own ``Figure`` objects: no pyplot, no backend switched), or one line naming the
+    extra that installs it."""
+    try:
+        import matplotlib
+    except ImportError as e:
+        raise ImportError("lerobot-rt1-visualize draws with matplotlib, which is not installed: pip install "
+                          "matplotlib, or install this package with its [visualize] extra.") from e
+    return matplotlib
+
+
 def overlay(frame: np.ndarray, heat: np.ndarray, alpha: float = 0.55) -> np.ndarray:
     """An (h, w) map, scaled to its own max and upsampled, over an (H, W, 3) uint8 frame."""
-    import matplotlib
-
+    matplotlib = _matplotlib()
     h, w = frame.shape[:2]
     up = F.interpolate(torch.from_numpy(heat)[None, None].float(), size=(h, w), mode="bilinear",
                        align_corners=False)[0, 0].numpy()
@@ -116,12 +124,14 @@ def sample_frames(length: int, count: int) -> list[int]:
 
 
 def draw_attention(run: EpisodeRun, indices: list[int], out: Path) -> None:
-    import matplotlib.pyplot as plt
+    _matplotlib()
+    from matplotlib.figure import Figure
 
     cameras = list(run.frames)
     tokens = next(iter(run.attention.values())).shape[-1]
     rows = [(i, cam) for i in indices for cam in cameras]
-    fig, axes = plt.subplots(len(rows), tokens + 1, figsize=(1.6 * (tokens + 1), 1.7 * len(rows)), squeeze=False)
+    fig = Figure(figsize=(1.6 * (tokens + 1), 1.7 * len(rows)))
+    axes = fig.subplots(len(rows), tokens + 1, squeeze=False)
     for r, (i, cam) in enumerate(rows):
         frame = run.frames[cam][i]
         axes[r, 0].imshow(frame)
@@ -137,16 +147,17 @@ def draw_attention(run: EpisodeRun, indices: list[int], out: Path) -> None:
     fig.suptitle(f"TokenLearner attention per output token — \"{run.instruction}\"", fontsize=9)
     fig.tight_layout()
     fig.savefig(out, dpi=72)
-    plt.close(fig)
 
 
 def draw_actions(run: EpisodeRun, values: np.ndarray, valid: np.ndarray, out: Path, other: EpisodeRun | None = None,
                  names: list[str] | None = None) -> None:
-    import matplotlib.pyplot as plt
+    _matplotlib()
     from matplotlib.colors import LogNorm
+    from matplotlib.figure import Figure
 
     steps, dims = run.predicted.shape
-    fig, axes = plt.subplots(dims, 1, figsize=(9, 1.9 * dims), sharex=True, squeeze=False)
+    fig = Figure(figsize=(9, 1.9 * dims))
+    axes = fig.subplots(dims, 1, sharex=True, squeeze=False)
     for a in range(dims):
         ax = axes[a, 0]
         rows = np.flatnonzero(valid[a])
@@ -171,15 +182,16 @@ def draw_actions(run: EpisodeRun, values: np.ndarray, valid: np.ndarray, out: Pa
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(out, dpi=72)
-    plt.close(fig)
 
 
 def draw_instruction_change(own: EpisodeRun, other: EpisodeRun, indices: list[int], out: Path) -> None:
-    import matplotlib.pyplot as plt
+    _matplotlib()
+    from matplotlib.figure import Figure
 
     cameras = list(own.frames)
     rows = [(i, cam) for i in indices for cam in cameras]
-    fig, axes = plt.subplots(len(rows), 4, figsize=(7.2, 1.8 * len(rows)), squeeze=False)
+    fig = Figure(figsize=(7.2, 1.8 * len(rows)))
+    axes = fig.subplots(len(rows), 4, squeeze=False)
     titles = ["frame", f"\"{own.instruction}\"", f"\"{other.instruction}\"", "change (sum over tokens)"]
     for r, (i, cam) in enumerate(rows):
         frame = own.frames[cam][i]
@@ -197,7 +209,6 @@ def draw_instruction_change(own: EpisodeRun, other: EpisodeRun, indices: list[in
     fig.suptitle("Mean TokenLearner attention under each instruction (FiLM), and its change", fontsize=9)
     fig.tight_layout()
     fig.savefig(out, dpi=72)
-    plt.close(fig)
 
 
 def write_video(run: EpisodeRun, out: Path, fps: int) -> None:
@@ -217,9 +228,7 @@ def write_video(run: EpisodeRun, out: Path, fps: int) -> None:
 def visualize(checkpoint: Path, dataset_root: Path, out: Path, episode: int = 0, instruction: str | None = None,
               frames: int = 6, video: bool = False, device: str = "cpu", progress: bool = True) -> dict[str, Path]:
     """Write the pictures of one episode; returns their paths by name."""
-    import matplotlib
-
-    matplotlib.use("Agg")
+    _matplotlib()  # (before any work: a missing extra fails at once)
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
     from lerobot.policies.factory import make_pre_post_processors
 
@@ -285,7 +294,7 @@ def main() -> None:
     try:
         paths = visualize(args.checkpoint, args.dataset_root, args.out, args.episode, args.instruction, args.frames,
                           args.video, args.device)
-    except (FileNotFoundError, ValueError, KeyError, NotImplementedError, HFValidationError) as e:
+    except (FileNotFoundError, ValueError, KeyError, NotImplementedError, HFValidationError, ImportError) as e:
         parser.exit(2, f"{parser.prog}: error: {e}\n")
     for name, path in paths.items():
         print(f"{name}: {path}")

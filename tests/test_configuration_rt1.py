@@ -84,9 +84,13 @@ def test_bad_field_values_fail_at_construction():
 
 def test_fields_are_the_model_and_its_recipe():
     names = {f.name for f in dataclasses.fields(RT1Config)}
-    assert {"compile_model", "random_shift", "optimizer_lr", "num_bins"} <= names
-    assert not names & {"use_compile", "compile_backend", "cpu_keep_freed_memory", "cpu_depthwise_tap_grad",
-                        "optimizer_fused"}
+    assert {"compile_model", "compile_backend", "random_shift", "optimizer_lr", "num_bins",
+            "action_feature_names"} <= names
+    assert not names & {"use_compile", "cpu_keep_freed_memory", "optimizer_fused", "action_names"}
+    # the CPU speed-ups are named options, all automatic (None) by default
+    speedups = {name for name in names if name.startswith("cpu_")}
+    assert speedups == {"cpu_depthwise_tap_grad", "cpu_float32_depthwise", "cpu_fold_batchnorm", "cpu_onednn_linear"}
+    assert all(getattr(RT1Config(), name) is None for name in speedups)
 
 
 def test_config_json_round_trip(tmp_path):

@@ -1,6 +1,6 @@
-"""A checkpoint written by an earlier version (commit 6f84f8e, whose config had CPU settings as fields and
-whose preprocessor had no frame formatting or observation check) loads with ``RT1Policy.from_pretrained``
-and acts exactly as that code did; after ``python -m lerobot_rt1.upgrade_checkpoint`` it takes and refuses
+"""A checkpoint written by lerobot_policy_rt1 0.1 (commit 6f84f8e, whose config had fields since renamed or
+dropped and whose preprocessor had no frame formatting or observation check) loads with
+``RT1Policy.from_pretrained`` and acts exactly as that code did; after ``python -m lerobot_rt1.legacy`` it takes and refuses
 what a new checkpoint does, and its run resumes with ``lerobot-train``."""
 
 import json
@@ -22,8 +22,8 @@ LEGACY = Path(__file__).parent / "legacy/checkpoint_6f84f8e"
 @pytest.fixture
 def legacy_run(tmp_path, monkeypatch):
     """The slimmed run rebuilt as ``<tmp>/run/checkpoints/000002``, ``last`` pointing at it. Its saved
-    ``use_compile: true`` compiles the model when it is built: with ``aot_eager`` (tracing only, quick)."""
-    monkeypatch.setenv("LEROBOT_RT1_COMPILE_BACKEND", "aot_eager")
+    ``use_compile: true`` compiles the model when it is built, with its saved ``compile_backend: aot_eager``
+    (tracing only, quick)."""
     checkpoints = tmp_path / "run/checkpoints"
     checkpoints.mkdir(parents=True)
     materialize(LEGACY, checkpoints / "000002")
@@ -76,7 +76,7 @@ def test_from_pretrained_names_the_upgrade(legacy_run, caplog):
     checkpoint = legacy_run / "run/checkpoints/000002/pretrained_model"
     with caplog.at_level(logging.WARNING):
         RT1Policy.from_pretrained(checkpoint)
-    assert f"python -m lerobot_rt1.upgrade_checkpoint {checkpoint}" in caplog.text
+    assert f"python -m lerobot_rt1.legacy {checkpoint}" in caplog.text
 
 
 def test_upgraded_legacy_checkpoint_takes_and_refuses_what_a_new_one_does(legacy_run):
@@ -84,7 +84,7 @@ def test_upgraded_legacy_checkpoint_takes_and_refuses_what_a_new_one_does(legacy
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_rt1 import RT1Policy
-    from lerobot_rt1.upgrade_checkpoint import needs_upgrade, upgrade
+    from lerobot_rt1.legacy import needs_upgrade, upgrade
 
     checkpoint = legacy_run / "run/checkpoints/000002/pretrained_model"
     before = act(checkpoint)
@@ -111,7 +111,7 @@ def test_upgraded_legacy_checkpoint_takes_and_refuses_what_a_new_one_does(legacy
 
 @pytest.mark.slow
 def test_legacy_run_resumes_with_lerobot_train(legacy_run):
-    from lerobot_rt1.upgrade_checkpoint import upgrade
+    from lerobot_rt1.legacy import upgrade
 
     upgrade(legacy_run / "run/checkpoints/000002/pretrained_model")  # LeRobot's loaders read today's fields
     make_dataset(legacy_run / "ds", n_episodes=3, episode_length=8)  # the run's dataset, made again

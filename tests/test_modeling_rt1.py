@@ -194,7 +194,7 @@ def test_observations_without_an_instruction_get_the_default_one():
     meta = SimpleNamespace(fps=15, tasks=["open the drawer"])
     policy = trained_like(RT1Policy(config, dataset_meta=meta))
     assert policy.config.dataset_tasks == ["open the drawer"] and policy.config.dataset_fps == 15.0
-    assert config.dataset_tasks == [] and config.dataset_fps is None  # the config passed in is left as it was
+    assert policy.config is config  # recorded in the config make_policy filled (config.json = train_config.json)
     frame = torch.rand(2, 3, 48, 64)
 
     def step(policy, texts, missing=None):

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_rt1.tf_checkpoint import read_index
+from lerobot_rt1.google.checkpoint import read_index
 
 PARITY = Path(__file__).parent / "parity"
 sys.path.insert(0, str(PARITY))

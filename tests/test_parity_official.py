@@ -1,6 +1,6 @@
 """Google's official RT-1 network against its conversion: the weights the TensorFlow harness ran
 (``tests/parity/``: rebuilt from the released rt1main layout, the seed and the measured batch-norm statistics)
-are written as a ``tf.train.Checkpoint``, converted by ``python -m lerobot_rt1.convert_tf``, loaded as any
+are written as a ``tf.train.Checkpoint``, converted by ``python -m lerobot_rt1.google.convert``, loaded as any
 RT-1 checkpoint is and run closed loop on the harness's frames from a fresh start.
 
 Tokens must be the official ones at every step (a flip only where the official logits of the two tokens are
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from lerobot_rt1.convert_tf import ACTION_NAMES, ACTION_SPEC, CAMERA, INSTRUCTION, main
+from lerobot_rt1.google.convert import ACTION_NAMES, ACTION_SPEC, CAMERA, INSTRUCTION, main
 from lerobot_rt1.modeling_rt1 import RT1Policy
 
 PARITY = Path(__file__).parent / "parity"
@@ -63,7 +63,7 @@ def test_converted_checkpoint_acts_as_the_official_network(converted, official):
     rollout, official_logits = official
     policy = RT1Policy.from_pretrained(converted).eval()
     preprocessor, postprocessor = make_pre_post_processors(policy.config, pretrained_path=str(converted))
-    assert policy.config.action_names == ACTION_NAMES
+    assert policy.config.action_feature_names == ACTION_NAMES
     order = policy.token_order
 
     # logits and tokens, one call per step (its own history)

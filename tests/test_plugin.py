@@ -72,7 +72,8 @@ def test_config_module_imports_no_model_code():
         "import lerobot_rt1.configuration_rt1\n"
         "print(sorted(m for m in set(sys.modules) - before if m.startswith(('torch', 'lerobot'))))\n"
     )
-    assert out.strip() == "['lerobot_rt1', 'lerobot_rt1.configuration_rt1']"
+    assert out.strip() == ("['lerobot_rt1', 'lerobot_rt1.configuration_rt1', 'lerobot_rt1.cpu_features', "
+                           "'lerobot_rt1.optim']")
 
 
 def test_policy_server_leaves_lerobots_served_types_alone(lerobot_policy_server):

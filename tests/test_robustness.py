@@ -231,8 +231,16 @@ def test_loading_never_downloads_backbone_weights(checkpoint, tmp_path, monkeypa
 
 
 def test_no_pickle_loading_in_the_package():
-    source = "\n".join(p.read_text() for p in Path(__file__).parents[1].joinpath("lerobot_rt1").glob("*.py"))
-    assert "torch.load(" not in source and "pickle" not in source
+    # one exception: the policy server reads the robot client's policy instructions as LeRobot's own server
+    # does (its async-inference protocol pickles a RemotePolicyConfig), to see whether they ask for RT-1
+    package = Path(__file__).parents[1].joinpath("lerobot_rt1")
+    for path in package.rglob("*.py"):
+        source = path.read_text()
+        assert "torch.load(" not in source, path
+        if path.name == "policy_server.py":
+            assert source.count("pickle.loads(") == 1 and "pickle.loads(request.data)" in source
+        else:
+            assert "pickle" not in source, path
 
 
 # Determinism of lerobot-train (same seed, resume) is checked in tests/test_end_to_end.py.

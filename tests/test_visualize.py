@@ -8,7 +8,7 @@ import pytest
 from helpers import TASKS, make_dataset, tiny_config
 
 from lerobot_rt1 import RT1Policy, make_rt1_pre_post_processors
-from lerobot_rt1.model_card import differences_from_rt1, write_model_card
+from lerobot_rt1.model_card import differences_from_default, write_model_card
 from lerobot_rt1.visualize import visualize
 
 
@@ -69,12 +69,20 @@ def test_model_card_command_writes_the_card(checkpoint_and_dataset, tmp_path):
     eval_info.write_text(json.dumps({"overall": {"pc_success": 80.0, "n_episodes": 10, "avg_sum_reward": 3.5}}))
     write_model_card(checkpoint, eval_info, env="pusht")
     card = (checkpoint / "README.md").read_text()
-    assert card.startswith("---\nlicense: apache-2.0\nlibrary_name: lerobot") and "- local/rt1_test" in card
-    assert "arXiv:2212.06817" in card and "Brohan" in card and "pip install lerobot_policy_rt1" in card
+    from huggingface_hub import ModelCard
+
+    data = ModelCard.load(checkpoint / "README.md").data  # huggingface_hub's own metadata, read back
+    assert (data.license, data.library_name, data.pipeline_tag, data.datasets) == (
+        "apache-2.0", "lerobot", "robotics", ["local/rt1_test"])
+    assert {"robotics", "lerobot", "rt1"} <= set(data.tags)
+    result = data.eval_results[0]
+    assert (result.dataset_name, result.metric_value) == ("pusht", 80.0)
+    assert "arXiv:2212.06817" in card and "Brohan" in card and "pip install -e ." in card
+    assert "pip install lerobot_policy_rt1" not in card  # (not a published package)
     assert "| `vision_backbone` | efficientnet_b0 | efficientnet_b3 |" in card
     assert "`lerobot-eval` in `pusht`: success 80.0% over 10 episodes" in card
     reloaded = RT1Policy.from_pretrained(checkpoint)  # the card does not get in the way of loading
-    assert differences_from_rt1(reloaded.config) == differences_from_rt1(tiny_config(image_shape=(3, 48, 64)))
+    assert differences_from_default(reloaded.config) == differences_from_default(tiny_config(image_shape=(3, 48, 64)))
 
 
 def test_push_to_hub_card_is_lerobots_with_rt1s_section(checkpoint_and_dataset, monkeypatch):
@@ -111,7 +119,7 @@ def test_step_logits_argmax_is_select_action(checkpoint_and_dataset):
 def test_command_lines_meet_bad_arguments_with_one_line(checkpoint_and_dataset, tmp_path, monkeypatch, capsys):
     import sys
 
-    from lerobot_rt1 import model_card, upgrade_checkpoint
+    from lerobot_rt1 import legacy, model_card
     from lerobot_rt1 import visualize as visualize_module
 
     checkpoint, dataset = checkpoint_and_dataset
@@ -122,10 +130,10 @@ def test_command_lines_meet_bad_arguments_with_one_line(checkpoint_and_dataset, 
          "is not a LeRobotDataset folder"),
         (visualize_module, ["--checkpoint", str(checkpoint), "--dataset-root", str(dataset), "--out",
                             str(tmp_path / "o"), "--episode", "9"], "--episode 9 is out of range"),
-        (model_card, ["--checkpoint", "/nonexistent"], "No config.json in /nonexistent"),
+        (model_card, ["--checkpoint", "/nonexistent"], "/nonexistent: no such folder"),
         (model_card, ["--checkpoint", str(checkpoint), "--eval-info", str(tmp_path / "none.json")], "no such file"),
-        (upgrade_checkpoint, ["/nonexistent"], "No config.json in /nonexistent"),
-        (upgrade_checkpoint, [str(dataset)], f"No config.json in {dataset}"),
+        (legacy, ["/nonexistent"], "No config.json in /nonexistent"),
+        (legacy, [str(dataset)], f"No config.json in {dataset}"),
     ]
     for module, args, message in cases:
         monkeypatch.setattr(sys, "argv", [module.__name__, *args])

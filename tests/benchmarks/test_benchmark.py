@@ -33,9 +33,9 @@ def test_allocator_settings_remove_the_page_faults_of_each_training_step():
 def test_settings_reach_the_step():
     config = tiny_config(image_shape=(3, *HW))
     _, policy = bench._train_setup(config, 2, "cpu", HW, {"tap_grad": False})
-    from lerobot_rt1.film_efficientnet import RT1Conv2d
+    from lerobot_rt1.cpu_speed import CPUDepthwiseConv2d
 
-    assert not any(m.cpu_tap_grad for m in policy.modules() if isinstance(m, RT1Conv2d))
+    assert not any(m.tap_grad for m in policy.modules() if isinstance(m, CPUDepthwiseConv2d))
 
 
 def test_markdown_table_of_one_section():
@@ -133,17 +133,17 @@ def test_deploy_latency_rows_time_the_robot_path():
 
 def test_linear_paths_are_timed_side_by_side(monkeypatch):
     """``select_action_linear`` and the deploy tick's ``every_tick_linear``: the oneDNN copy of the policy
-    really takes oneDNN's inner product, the other ``nn.Linear``, and this CPU's own choice is restored."""
-    from lerobot_rt1 import cpu_linear
+    really takes oneDNN's inner product, the other ``nn.Linear``, whatever this CPU would choose."""
+    from lerobot_rt1 import cpu_speed
 
     if not torch.backends.mkldnn.is_available():
         pytest.skip("torch built without oneDNN")
-    chosen, reorders = cpu_linear.onednn_linear_pays, []
-    reorder = cpu_linear._reorder
-    monkeypatch.setattr(cpu_linear, "_reorder", lambda *a: reorders.append(a) or reorder(*a))
-    policy = RT1Policy(tiny_config(image_shape=(3, *HW))).eval()
+    reorders = []
+    reorder = cpu_speed._reorder
+    monkeypatch.setattr(cpu_speed, "_reorder", lambda *a: reorders.append(a) or reorder(*a))
+    policy = RT1Policy(tiny_config(image_shape=(3, *HW), cpu_onednn_linear=False)).eval()
     row = bench._linear_compare(policy, lambda: torch.ones(64, 64) @ torch.ones(64, 64), 4, 1, HW)
-    assert reorders and cpu_linear.onednn_linear_pays is chosen
+    assert reorders
     assert {"onednn", "nn_linear", "floor"} <= set(row) and row["onednn"]["n"] == row["nn_linear"]["n"] == 4
     assert row["actions_equal"].endswith("/5") and row["speedup"] == round(
         row["nn_linear"]["p50_ms"] / row["onednn"]["p50_ms"], 3)

@@ -4,7 +4,7 @@ TensorFlow, for tests that need a checkpoint too large to commit (the released R
 The layout is TensorFlow's: an SSTable index (one uncompressed data block of ``BundleEntryProto`` values
 under ``<name>/.ATTRIBUTES/VARIABLE_VALUE`` keys, sorted, after the empty header key; an index block; an empty
 metaindex block; the 48-byte footer) and the raw little-endian tensors in ``<prefix>.data-00000-of-00001``.
-Block checksums are written as zero (``lerobot_rt1.tf_checkpoint`` does not read them; TensorFlow would).
+Block checksums are written as zero (``lerobot_rt1.google.checkpoint`` does not read them; TensorFlow would).
 The reader is checked against a bundle TensorFlow wrote itself in ``tests/fixtures/tf_bundle/``.
 """
 

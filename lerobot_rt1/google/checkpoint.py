@@ -15,8 +15,6 @@ keys of the exported object (a tf_agents policy: ``model_variables/0``, ...); th
 ``object_paths`` names each variable by its path below any object of the graph.
 """
 
-from __future__ import annotations
-
 import struct
 from dataclasses import dataclass
 from pathlib import Path

@@ -1,6 +1,6 @@
 """Google's RT-1 checkpoints as LeRobot RT-1 policies.
 
-    python -m lerobot_rt1.convert_tf SOURCE OUTPUT_DIR
+    python -m lerobot_rt1.google.convert SOURCE OUTPUT_DIR
 
 ``SOURCE`` is an official ``tf.train.Checkpoint`` (a prefix such as ``.../ckpt-424760``, its ``.index`` file,
 or a folder holding one, as ``trained_checkpoints/rt1main`` of google-research/robotics_transformer after
@@ -22,8 +22,6 @@ Universal Sentence Encoder *large v5* vector (or a ``task`` string with ``--poli
 base_displacement_vertical_rotation (1), base_displacement_vector (2), terminate_episode (1, its class).
 """
 
-from __future__ import annotations
-
 import argparse
 import math
 import re
@@ -37,9 +35,9 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION
 
 from lerobot_rt1.configuration_rt1 import IMAGENET_STD, RT1Config
-from lerobot_rt1.tf_checkpoint import TFCheckpoint
-from lerobot_rt1.tf_policy_specs import spec_bounds
-from lerobot_rt1.tf_weights import BACKBONE, NET, check_shapes, convert, weight_map
+from lerobot_rt1.google.checkpoint import TFCheckpoint
+from lerobot_rt1.google.policy_specs import spec_bounds
+from lerobot_rt1.google.weights import BACKBONE, NET, check_shapes, convert, weight_map
 
 CAMERA = "observation.images.image"
 INSTRUCTION = "observation.natural_language_embedding"
@@ -164,14 +162,14 @@ def official_config(shapes: dict[str, tuple[int, ...]], normalization: tuple[np.
         discrete_action_classes=[TERMINATE_CLASSES],
         discrete_action_decoding="rt1_official",
         action_token_order=token_order(order),
-        action_names=list(ACTION_NAMES),
+        action_feature_names=list(ACTION_NAMES),
     )
 
 
 def build_policy(read, shapes: dict[str, tuple[int, ...]], order: tuple[str, ...] | list[str] = ACTION_ORDER,
                  embedder_path: str | None = None):
     """An ``RT1Policy`` holding the official weights: ``read(name)`` gives an official tensor as a numpy array,
-    ``shapes`` lists them all (name -> shape). Every network tensor is used but those ``tf_weights`` names
+    ``shapes`` lists them all (name -> shape). Every network tensor is used but those ``weights`` names
     unused; a checkpoint that does not fit raises one line naming the tensor."""
     from lerobot_rt1.modeling_rt1 import RT1Policy
 
@@ -193,7 +191,7 @@ def save(policy, output_dir: Path, source: str, spec: dict[str, tuple[int, float
          spec_source: str = "the released RT-1 spec") -> Path:
     """Write ``policy`` with its pre- and postprocessor (actions normalized with the bounds of ``spec``) and a
     model card naming ``source`` into ``output_dir``."""
-    from lerobot_rt1.model_card import rt1_section
+    from lerobot_rt1.model_card import model_card
     from lerobot_rt1.processor_rt1 import make_rt1_pre_post_processors
 
     output_dir = Path(output_dir)
@@ -203,21 +201,22 @@ def save(policy, output_dir: Path, source: str, spec: dict[str, tuple[int, float
     preprocessor.save_pretrained(output_dir)
     postprocessor.save_pretrained(output_dir)
     order = [ACTION_NAMES[d] for d in policy.config.action_token_order]
-    card = ["---", "license: apache-2.0", "library_name: lerobot", "pipeline_tag: robotics", "tags:", "- robotics",
-            "- lerobot", "- rt1", "---", "", "# RT-1 (Google's weights) for LeRobot", "",
-            f"Converted from Google's official RT-1 checkpoint `{source}` (google-research/robotics_transformer, "
-            "Apache-2.0) by `python -m lerobot_rt1.convert_tf`. It acts as the official TensorFlow network does.", "",
-            "- observation: `observation.images.image` (RGB; the released policies saw 256x320 frames) and "
-            "`observation.natural_language_embedding`, the instruction's Universal Sentence Encoder large v5 vector "
-            "(512-d)",
-            f"- action ({len(ACTION_NAMES)} numbers): {', '.join(ACTION_NAMES)}; `terminate_episode` is a class "
-            "index (0..2)",
-            f"- action tokens are emitted in the order {', '.join(order)}",
-            "- action bounds (from " + spec_source + "): " + ", ".join(
-                f"{name} [{low:g}, {high:g}]" for name, (_, low, high) in spec.items() if name != "terminate_episode"),
-            "",
-            rt1_section(policy.config)]
-    (output_dir / "README.md").write_text("\n".join(card))
+    intro = "\n".join([
+        f"Converted from Google's official RT-1 checkpoint `{source}` (google-research/robotics_transformer, "
+        "Apache-2.0) by `python -m lerobot_rt1.google.convert`. It acts as the official TensorFlow network does.",
+        "",
+        "- observation: `observation.images.image` (RGB; the released policies saw 256x320 frames) and "
+        "`observation.natural_language_embedding`, the instruction's Universal Sentence Encoder large v5 vector "
+        "(512-d)",
+        f"- action ({len(ACTION_NAMES)} numbers): {', '.join(ACTION_NAMES)}; `terminate_episode` is a class "
+        "index (0..2)",
+        f"- action tokens are emitted in the order {', '.join(order)}",
+        "- action bounds (from " + spec_source + "): " + ", ".join(
+            f"{name} [{low:g}, {high:g}]" for name, (_, low, high) in spec.items() if name != "terminate_episode"),
+        "- the official settings this needs (Keras' BatchNorm epsilon, the checkpoint's input normalisation, a "
+        "history that grows from the first frame, the official binning and token order) are listed below as "
+        "differences from a new `RT1Config`"])
+    model_card(policy.config, "RT-1 (Google's weights) for LeRobot", intro).save(output_dir / "README.md")
     return output_dir
 
 

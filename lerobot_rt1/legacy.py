@@ -1,8 +1,8 @@
-"""Bring a checkpoint folder saved by an earlier version of this plugin up to today's files, in place.
+"""Checkpoints saved by lerobot_policy_rt1 0.1: read as they are, or upgraded in place to 0.2's files.
 
-    python -m lerobot_rt1.upgrade_checkpoint outputs/rt1/checkpoints/last/pretrained_model
+    python -m lerobot_rt1.legacy outputs/rt1/checkpoints/last/pretrained_model
 
-``RT1Policy.from_pretrained`` loads such a checkpoint as it is; LeRobot's own loaders read its files
+``RT1Policy.from_pretrained`` loads a 0.1 checkpoint as it is; LeRobot's own loaders read its files
 directly, so for ``lerobot-eval --policy.path``, ``make_pre_post_processors(..., pretrained_path=...)`` and
 ``lerobot-train --resume`` the files themselves must be today's:
 
@@ -15,15 +15,74 @@ directly, so for ``lerobot-eval --policy.path``, ``make_pre_post_processors(...,
 A folder that is already current is left untouched. Weights and normalization statistics never change.
 """
 
-from __future__ import annotations
-
 import argparse
+import contextlib
 import json
+import logging
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
-from lerobot_rt1.configuration_rt1 import upgrade_saved_fields
+from huggingface_hub.constants import CONFIG_NAME
+
+logger = logging.getLogger(__name__)
 
 PREPROCESSOR = "policy_preprocessor.json"
+
+RENAMED_FIELDS = {"use_compile": "compile_model", "action_names": "action_feature_names"}
+"""0.1's field name -> 0.2's."""
+
+DROPPED_FIELDS = ("cpu_keep_freed_memory", "optimizer_fused")
+"""Fields 0.1 saved that chose how the CPU computes, not what: ignored on load (fused Adam is the optimizer
+preset's, the allocator an environment setting)."""
+
+
+def upgrade_saved_fields(saved: dict[str, Any]) -> dict[str, Any]:
+    """A saved RT-1 config (``config.json``, or the ``policy`` of ``train_config.json``) with 0.1's fields
+    renamed or dropped (an empty ``action_names`` becomes an unset ``action_feature_names``)."""
+    saved = dict(saved)
+    for old, new in RENAMED_FIELDS.items():
+        if old in saved:
+            value = saved.pop(old)
+            saved.setdefault(new, value)
+    if saved.get("action_feature_names") == []:
+        saved["action_feature_names"] = None
+    for old in DROPPED_FIELDS:
+        saved.pop(old, None)
+    return saved
+
+
+@contextlib.contextmanager
+def upgraded_config_folder(pretrained_name_or_path: str | Path) -> Iterator[str | Path]:
+    """``pretrained_name_or_path`` itself, or, for a local 0.1 checkpoint folder, a temporary folder holding
+    its upgraded ``config.json`` (a Hub repo id is passed on as it is). A path that names no folder is an
+    error saying so (not a Hub repo id error)."""
+    folder = Path(pretrained_name_or_path)
+    if not folder.is_dir():
+        if folder.is_absolute() or str(pretrained_name_or_path).startswith("."):
+            raise FileNotFoundError(f"{folder}: no such folder (a saved policy, e.g. .../pretrained_model).")
+        yield pretrained_name_or_path
+        return
+    config_file = folder / CONFIG_NAME
+    if not config_file.is_file():
+        raise FileNotFoundError(f"No {CONFIG_NAME} in {folder}: not a saved policy folder (pretrained_model).")
+    saved = json.loads(config_file.read_text())
+    upgraded = upgrade_saved_fields(saved)
+    if upgraded == saved:
+        yield pretrained_name_or_path
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / CONFIG_NAME).write_text(json.dumps(upgraded))
+        yield tmp
+
+
+def warn_if_legacy(checkpoint: str | Path) -> None:
+    """A warning for a 0.1 checkpoint folder, whose files LeRobot's own loaders would read as 0.1 wrote them."""
+    if Path(checkpoint).is_dir() and needs_upgrade(Path(checkpoint)):
+        logger.warning("RT-1: %s was saved by lerobot_policy_rt1 0.1; RT1Policy loads it, but for its "
+                       "preprocessor and LeRobot's command lines run `python -m lerobot_rt1.legacy %s` once.",
+                       checkpoint, checkpoint)
 
 
 def _preprocessor_steps(steps: list[dict], config: dict) -> list[dict]:

@@ -6,8 +6,6 @@ tf_agents' ``PolicySaver`` writes the policy's specs beside a SavedModel as the 
 released RT-1 checkpoints carry one (``trained_checkpoints/*/policy_specs.pbtxt``).
 """
 
-from __future__ import annotations
-
 import re
 from pathlib import Path
 

@@ -3,7 +3,7 @@ package's ``RT1Policy`` state dict: which official tensor fills which parameter,
 
 ``weight_map(model)`` lists, for every parameter and buffer of an ``RT1Model`` built like RT-1
 (FiLM-EfficientNet-B3, TokenLearner, transformer), the official tensors it comes from and the layout
-change; ``convert(read, model)`` applies it to tensors read by name (``tf_checkpoint.TFCheckpoint.read``).
+change; ``convert(read, model)`` applies it to tensors read by name (``checkpoint.TFCheckpoint.read``).
 
 The official image tokenizer's Keras network numbers its layers with weights in creation order
 (``_image_tokenizer/_tokenizer/net/layer_with_weights-K``): 0 is the input ``Normalization`` (its mean
@@ -18,8 +18,6 @@ position table ``kernel + bias``.
 Not used: ``_action_token_emb`` (RT-1 feeds zeros in the action slots) and ``layer_with_weights-0``
 (read into the preprocessing constants by the converter).
 """
-
-from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass

@@ -1,4 +1,4 @@
-"""The official RT-1 variables -> this package's state dict (``lerobot_rt1.tf_weights``), on the real key
+"""The official RT-1 variables -> this package's state dict (``lerobot_rt1.google.weights``), on the real key
 layouts of the released checkpoints, and the layout changes on values."""
 
 from pathlib import Path
@@ -9,8 +9,8 @@ import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_rt1 import RT1Config, RT1Policy
-from lerobot_rt1.tf_checkpoint import read_index
-from lerobot_rt1.tf_weights import NET, UNUSED_PREFIXES, check_shapes, convert, weight_map
+from lerobot_rt1.google.checkpoint import read_index
+from lerobot_rt1.google.weights import NET, UNUSED_PREFIXES, check_shapes, convert, weight_map
 
 INDEXES = Path(__file__).parent / "fixtures/rt1_tf_index"
 
@@ -45,7 +45,7 @@ def test_every_official_tensor_has_one_place(policy, name):
 def test_rt1multirobot_converts_with_its_wider_transformer():
     """rt1multirobot: 10 layers of width 1024 over 512-d image tokens. The converter reads its sizes from the
     index (``image_token_dim`` 512 under ``dim_model`` 1024) and every network tensor finds its place."""
-    from lerobot_rt1.convert_tf import official_config
+    from lerobot_rt1.google.convert import official_config
 
     shapes = {k: e.shape for k, e in read_index(INDEXES / "rt1multirobot.index").items()}
     config = official_config(shapes, (np.zeros(3), np.ones(3)))
@@ -108,7 +108,7 @@ def test_layouts_on_values():
 
 def test_a_checkpoint_with_512_bins_maps():
     """RT-1-X's 512 action bins (its index's head): the converter reads the bin count from the checkpoint."""
-    from lerobot_rt1.convert_tf import official_config
+    from lerobot_rt1.google.convert import official_config
 
     shapes = {k: e.shape for k, e in read_index(INDEXES / "rt1main.index").items()}
     head = NET + "_transformer/_output_tokens/"

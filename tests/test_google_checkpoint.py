@@ -1,4 +1,4 @@
-"""Reading tf.train.Checkpoint bundles without TensorFlow (``lerobot_rt1.tf_checkpoint``): a bundle that
+"""Reading tf.train.Checkpoint bundles without TensorFlow (``lerobot_rt1.google.checkpoint``): a bundle that
 TensorFlow wrote (values as written), and the real indexes of the released RT-1 checkpoints."""
 
 from pathlib import Path
@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lerobot_rt1.tf_checkpoint import BundleError, TFCheckpoint, read_index
+from lerobot_rt1.google.checkpoint import BundleError, TFCheckpoint, read_index
 
 FIXTURES = Path(__file__).parent / "fixtures"
 SMALL = FIXTURES / "tf_bundle/small"
@@ -71,7 +71,7 @@ def test_errors_name_the_file(tmp_path):
 def test_reads_a_savedmodel_tensorflow_wrote():
     """A SavedModel laid out as tf_agents' PolicySaver writes one (variables ``model_variables/N``): each
     variable named by its path below the network through the object graph, Keras' aliases skipped."""
-    from lerobot_rt1.convert_tf import _is_network, _savedmodel_alias, open_official, spec_bounds
+    from lerobot_rt1.google.convert import _is_network, _savedmodel_alias, open_official, spec_bounds
 
     folder = FIXTURES / "tf_savedmodel/small"
     expected = dict(np.load(FIXTURES / "tf_savedmodel/expected.npz"))
@@ -91,8 +91,8 @@ def test_reads_a_savedmodel_tensorflow_wrote():
 def test_the_released_savedmodel_and_spec():
     """rt1main's own SavedModel variables (its index: the same 732 network tensors as its tf.train.Checkpoint,
     as ``model_variables/N``) and its action spec; without ``git lfs pull`` the error says so."""
-    from lerobot_rt1.convert_tf import ACTION_SPEC, open_official, released_spec
-    from lerobot_rt1.tf_policy_specs import spec_bounds
+    from lerobot_rt1.google.convert import ACTION_SPEC, open_official, released_spec
+    from lerobot_rt1.google.policy_specs import spec_bounds
 
     folder = FIXTURES / "rt1_savedmodel/rt1main"
     saved = read_index(folder / "variables/variables.index")
