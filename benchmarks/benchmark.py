@@ -42,7 +42,14 @@ CAM = "observation.images.cam"
 METAWORLD_CPU = dict(vision_backbone="efficientnet_b0", image_size=(96, 96), n_obs_steps=3, num_image_tokens=8,
                      dim_model=128, num_layers=4, num_heads=4, head_dim=32, dropout=0.1, optimizer_lr=3e-4)
 MW_HW = (96, 96)
-SECTIONS = ("inference", "deploy", "train_full_size", "train_metaworld_cpu")
+# configs/quickstart.json: B0 at 64x64 (a 2x2 grid), 2 frames.
+QUICKSTART = dict(vision_backbone="efficientnet_b0", image_size=(64, 64), n_obs_steps=2, num_image_tokens=8,
+                  dim_model=128, num_layers=4, num_heads=4, head_dim=32, dropout=0.1, optimizer_lr=3e-4,
+                  backbone_padding="symmetric", random_shift=(0.0, 0.0))
+# The model sizes the shipped configs use: name -> (fields, frame size, action size).
+MODEL_SIZES = {"full_size": ({}, (300, 300), 11), "metaworld_cpu": (METAWORLD_CPU, MW_HW, 4),
+               "quickstart": (QUICKSTART, (64, 64), 4)}
+SECTIONS = ("inference", "deploy", "train_full_size", "train_metaworld_cpu", "precision")
 # A robot as `lerobot-rollout` drives one: an SO-100's 6 joints and `front` / `wrist` 640x480 cameras at 30 fps.
 ROBOT_JOINTS = ["shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper"]
 ROBOT_CAMERAS = ("front", "wrist")
@@ -436,6 +443,57 @@ def _agreement(policy: RT1Policy, steps: int, device: str, hw) -> dict:
     return {"steps": steps, "fp32": times["fp32"], "bf16": times["bf16"], "token_agreement": round(agree, 4)}
 
 
+def _act_compare(variants: dict[str, tuple[RT1Policy, bool]], steps: int, warmup: int, device: str, hw) -> dict:
+    """Closed-loop ``select_action`` (batch 1) of each variant, a policy and whether it acts under bfloat16
+    autocast, on the same frames, interleaved step by step: p50 / p90, the speed-up over the first variant
+    and the share of its tokens each variant gives."""
+    frames = torch.rand(steps + warmup, 1, 3, *hw, device=device)
+    instruction = torch.randn(1, 512, device=device)
+    device_type = torch.device(device).type
+    times = {name: [] for name in variants}
+    tokens = {name: [] for name in variants}
+    for policy, _ in variants.values():
+        policy.reset()
+    with torch.inference_mode():
+        for i in range(steps + warmup):
+            for name, (policy, amp) in variants.items():
+                with torch.autocast(device_type, dtype=torch.bfloat16, enabled=amp):
+                    _sync(device)
+                    start = time.perf_counter()
+                    tokens[name].append(policy.select_action({CAM: frames[i], OBS_INSTRUCTION: instruction}))
+                    _sync(device)
+                if i >= warmup:
+                    times[name].append((time.perf_counter() - start) * 1e3)
+    first = next(iter(variants))
+    rows = {name: _summary(t) for name, t in times.items()}
+    for name in variants:
+        rows[name]["speedup"] = round(rows[first]["p50_ms"] / rows[name]["p50_ms"], 3)
+        same = torch.cat(tokens[name]) == torch.cat(tokens[first])
+        rows[name]["tokens_equal"] = round(same.float().mean().item(), 4)
+    return {"steps": steps, **rows}
+
+
+def _precision_and_speedups(device: str, repeats: int, steps: int) -> dict:
+    """For each model size a shipped config uses (``MODEL_SIZES``): its training step in float32 and under
+    bfloat16 autocast (timed even where ``use_amp`` would fall back to float32), and its closed-loop acting
+    in float32, under bfloat16 autocast, and in float32 without each acting speed-up (``cpu_fold_batchnorm``,
+    ``cpu_onednn_linear``)."""
+    out = {}
+    for name, (fields, hw, action_dim) in MODEL_SIZES.items():
+        config = _config(device, action_dim, hw, **fields)
+        batch = 2 if name == "full_size" else 16
+        train = _train_compare({"fp32": config, "bf16_amp": _copy(config, use_amp=True)}, batch,
+                               max(2, repeats // 3) if name == "full_size" else repeats, device, hw)
+        policy = RT1Policy(config).to(device).eval()
+        variants = {"fp32": (policy, False), "bf16_autocast": (_twin(policy), True)}
+        if device == "cpu":
+            variants["fp32_no_batchnorm_folding"] = (_twin(policy, cpu_fold_batchnorm=False), False)
+            variants["fp32_no_onednn_linear"] = (_twin(policy, cpu_onednn_linear=False), False)
+        act = _act_compare(variants, steps, 3, device, hw)
+        out[name] = {"image_size": list(hw), "train": train, "act": act}
+    return out
+
+
 def _train_child(settings: dict, steps: int, batch_size: int) -> None:
     """In a fresh process: time ``steps`` CPU-sized fp32 training steps of ``metaworld_cpu.json``'s model
     with ``_train_setup`` ``settings`` and print their times and page faults as JSON (the allocator
@@ -666,6 +724,9 @@ def run(device: str, repeats: int, steps: int, train_repeats: int, train_batch: 
                                                                                           compile_model=True)},
             32, train_repeats * 3, device, hw)
 
+    if "precision" in sections:
+        result["precision"] = _precision_and_speedups(device, train_repeats * 3, max(10, steps))
+
     result["peak_memory"] = {"rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
     if device.startswith("cuda"):
         result["peak_memory"]["cuda_max_allocated_mb"] = round(torch.cuda.max_memory_allocated() / 2**20, 1)
@@ -777,6 +838,20 @@ def markdown_table(result: dict) -> str:
         rows.append((f"`select_action` fp32 / bf16 autocast p50, {bf16['steps']} steps",
                      f"{bf16['fp32']['p50_ms']} / {bf16['bf16']['p50_ms']} ms, "
                      f"{bf16['token_agreement']:.1%} of tokens equal"))
+    for size, both in result.get("precision", {}).items():
+        train, act = both["train"], both["act"]
+        bf16, px = act["bf16_autocast"], both["image_size"][0]
+        rows.append((f"{size} ({px} px): training step fp32 / bf16 autocast, batch {train['batch_size']}",
+                     f"{train['fp32']['step_ms']} / {train['bf16_amp']['step_ms']} ms "
+                     f"({train['bf16_amp']['speedup']}x)"))
+        rows.append((f"{size}: `select_action` fp32 / bf16 autocast p50",
+                     f"{act['fp32']['p50_ms']} / {bf16['p50_ms']} ms ({bf16['speedup']}x, "
+                     f"{bf16['tokens_equal']:.0%} of tokens equal)"))
+        for option in ("batchnorm_folding", "onednn_linear"):
+            if f"fp32_no_{option}" in act:
+                off = act[f"fp32_no_{option}"]
+                rows.append((f"{size}: `select_action` without / with {option.replace('_', ' ')}",
+                             f"{off['p50_ms']} / {act['fp32']['p50_ms']} ms ({1 / off['speedup']:.2f}x)"))
     rows.append(("peak memory (RSS)", f"{result['peak_memory']['rss_mb']} MB" + _cuda_memory(result["peak_memory"])))
     model = (f"Full-size RT-1 ({result['params']['total'] / 1e6:.1f} M parameters)" if "select_action" in result
              else "RT-1")

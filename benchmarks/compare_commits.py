@@ -8,7 +8,9 @@ Each child imports ``lerobot_rt1`` from one checkout (``PYTHONPATH``) and times 
 clipping and the policy's own optimizer preset, only through the API both commits share. Variants:
 ``other`` (the other checkout, glibc's defaults: what it shipped), ``this`` (this checkout in the
 environment the project's launcher gives ``lerobot-train``: ``CPU_TRAINING_ENV``) and ``this_plain`` (this
-checkout without it, as a bare ``lerobot-train`` in a shell runs). The variants run one after another,
+checkout without it, as a bare ``lerobot-train`` in a shell runs), and ``this`` with each automatic training
+setting off in turn (``this_no_tap_grad``: ``cpu_depthwise_tap_grad=False``; ``this_unfused_adam``: the
+preset's Adam unfused), so that each setting's own gain is measured in the same run. The variants run one after another,
 ``--rounds`` times, so that all see the same machine; medians over all steps of a variant, speed-ups
 against ``other``. Prints JSON.
 """
@@ -38,15 +40,18 @@ import lerobot_rt1
 from lerobot_rt1.configuration_rt1 import RT1Config
 from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION, RT1Policy
 
-steps, batch_size = int(sys.argv[1]), int(sys.argv[2])
+steps, batch_size, options = int(sys.argv[1]), int(sys.argv[2]), json.loads(sys.argv[3])
 torch.manual_seed(0)
 config = RT1Config(pretrained_backbone_weights=None, device="cpu", vision_backbone="efficientnet_b0",
                    image_size=(96, 96), n_obs_steps=3, num_image_tokens=8, dim_model=128, num_layers=4,
-                   num_heads=4, head_dim=32, dropout=0.1, optimizer_lr=3e-4)
+                   num_heads=4, head_dim=32, dropout=0.1, optimizer_lr=3e-4, **options.get("config", {}))
 config.input_features = {"observation.images.cam": PolicyFeature(FeatureType.VISUAL, (3, 96, 96))}
 config.output_features = {"action": PolicyFeature(FeatureType.ACTION, (4,))}
 policy = RT1Policy(config).train()
-optimizer = config.get_optimizer_preset().build(policy.parameters())
+preset = config.get_optimizer_preset()
+if "fused" in options:
+    preset.fused = options["fused"]
+optimizer = preset.build(policy.parameters())
 t = config.n_obs_steps
 batch = {"observation.images.cam": torch.rand(batch_size, t, 3, 96, 96),
          OBS_INSTRUCTION: torch.randn(batch_size, 512),
@@ -67,11 +72,11 @@ print(json.dumps({"step_ms": times, "package": lerobot_rt1.__file__, "loss": los
 """
 
 
-def child(checkout: Path, allocator: bool, steps: int, batch_size: int) -> dict:
+def child(checkout: Path, allocator: bool, steps: int, batch_size: int, options: dict | None = None) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in CPU_TRAINING_ENV}
     env = {**env, **(CPU_TRAINING_ENV if allocator else {}), "PYTHONPATH": str(checkout)}
-    proc = subprocess.run([sys.executable, "-c", CHILD, str(steps), str(batch_size)], capture_output=True,
-                          text=True, env=env, cwd=checkout)
+    proc = subprocess.run([sys.executable, "-c", CHILD, str(steps), str(batch_size), json.dumps(options or {})],
+                          capture_output=True, text=True, env=env, cwd=checkout)
     if proc.returncode != 0:
         raise SystemExit(f"compare_commits.py: error: the child for {checkout} failed:\n{proc.stderr[-3000:]}")
     result = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -98,20 +103,28 @@ def main() -> None:
     args = parser.parse_args()
     if not (args.other / "lerobot_rt1/__init__.py").is_file():
         parser.exit(2, f"{parser.prog}: error: {args.other}: not a checkout of this project (no lerobot_rt1/)\n")
-    variants = {"other": (args.other, False), "this": (ROOT, True), "this_plain": (ROOT, False)}
+    variants = {"other": (args.other, False, {}), "this": (ROOT, True, {}), "this_plain": (ROOT, False, {}),
+                "this_no_tap_grad": (ROOT, True, {"config": {"cpu_depthwise_tap_grad": False}}),
+                "this_unfused_adam": (ROOT, True, {"fused": False})}
     runs: dict[str, list[dict]] = {name: [] for name in variants}
     for _ in range(args.rounds):
-        for name, (checkout, allocator) in variants.items():
-            runs[name].append(child(checkout, allocator, args.steps, args.batch_size))
+        for name, (checkout, allocator, options) in variants.items():
+            runs[name].append(child(checkout, allocator, args.steps, args.batch_size, options))
     rows = {}
     for name, results in runs.items():
         times = [t for r in results for t in r["step_ms"]]
         rows[name] = {"commit": commit_of(variants[name][0]), "launcher_env": variants[name][1],
+                      "options": variants[name][2],
                       "optimizer": results[0]["optimizer"], "step_ms": round(statistics.median(times), 1),
                       "per_round_ms": [round(statistics.median(r["step_ms"]), 1) for r in results],
                       "steps": len(times)}
     for name in rows:
         rows[name]["speedup_over_other"] = round(rows["other"]["step_ms"] / rows[name]["step_ms"], 3)
+    # each automatic setting's own gain: the step without it over the step with everything on
+    gains = {"launcher_env (glibc allocator settings)": "this_plain", "cpu_depthwise_tap_grad": "this_no_tap_grad",
+             "fused_adam": "this_unfused_adam"}
+    rows["setting_gains"] = {setting: round(rows[off]["step_ms"] / rows["this"]["step_ms"], 3)
+                             for setting, off in gains.items()}
     result = {"machine": {"name": _cpu_name(), "cpu_flags": _cpu_flags(),
                           "isa_caps": {k: os.environ[k] for k in ISA_CAPS if k in os.environ}},
               "model": "configs/metaworld_cpu.json (B0, 96x96, 3 frames), fp32",

@@ -36,6 +36,7 @@ from lerobot.envs.metaworld import MetaworldEnv
 
 sys.path.insert(0, str(Path(__file__).parent))
 from record_metaworld_demos import render_without_shadows, resize  # noqa: E402
+from scheduling import quiet_torchcodec_warning
 
 ERROR = f"{Path(__file__).name}: error: "  # a command-line error is this one line
 
@@ -91,6 +92,7 @@ def restore_metaworld_env() -> None:
 
 
 def main(argv: list[str]) -> None:
+    quiet_torchcodec_warning()
     options = {"--max-episode-steps": None, "--observation-size": None}
     crop, shadows, multisampling, rest = None, True, True, []
     for arg in argv:

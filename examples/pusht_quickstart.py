@@ -19,12 +19,13 @@ import time
 from pathlib import Path
 
 from record_pusht_demos import record
-from scheduling import lerobot_command
+from scheduling import lerobot_command, quiet_torchcodec_warning
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
+    quiet_torchcodec_warning()
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--output-dir", type=Path, default=REPO / "outputs/pusht_quickstart")
     parser.add_argument("--episodes", type=int, default=20, help="scripted demonstrations to record")

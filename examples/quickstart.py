@@ -25,6 +25,7 @@ from pathlib import Path
 os.environ.setdefault("HF_DATASETS_DISABLE_PROGRESS_BARS", "1")  # before LeRobot imports datasets (the recorder)
 
 from lerobot_outputs import cli, episode_successes, frame_sheet, losses
+from scheduling import quiet_torchcodec_warning
 
 from lerobot_rt1.model_card import write_model_card
 
@@ -63,6 +64,7 @@ def draw(sheet, successes: list[bool], curve: list[tuple[int, float]], success_r
 
 
 def main() -> None:
+    quiet_torchcodec_warning()
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--output-dir", type=Path, default=REPO / "outputs/quickstart")
     parser.add_argument("--task", default="button-press-topdown-v3", help="a MetaWorld v3 task")
@@ -72,6 +74,8 @@ def main() -> None:
     parser.add_argument("--eval-max-steps", type=int, default=None,
                         help="end an unsolved episode after this many steps (default: MetaWorld's 500)")
     parser.add_argument("--seed", type=int, default=1000, help="training seed")
+    parser.add_argument("--record-seed", type=int, default=0,
+                        help="first seed of the demonstrations (each further try takes the next one)")
     parser.add_argument("--config", type=Path, default=REPO / "configs/quickstart.json")
     parser.add_argument("--dataset", type=Path, help="use this earlier recording instead of recording again")
     args = parser.parse_args()
@@ -92,10 +96,13 @@ def main() -> None:
         print(f"[1/4] Recording {episodes} scripted-expert demonstrations of {args.task} ({size}x{size} frames)",
               flush=True)
         t = time.time()
-        recording = record(dataset, [args.task], episodes, size, max_steps=200, seed=0, verbose=False,
-                           shadows=False)
+        recording = record(dataset, [args.task], episodes, size, max_steps=200, seed=args.record_seed,
+                           verbose=False, shadows=False)
         walls["record_s"] = round(time.time() - t, 1)
         print(f"      {walls['record_s']:.0f} s", flush=True)
+        if max(recording["tasks"][args.task]["seeds"]) >= EVAL_SEED:
+            parser.exit(2, f"{parser.prog}: error: the demonstrations reached seed {EVAL_SEED}, where evaluation "
+                           "starts: give a lower --record-seed\n")
     else:
         dataset = args.dataset.resolve()
         recording = json.loads((dataset / "recording_summary.json").read_text())

@@ -34,7 +34,7 @@ import torch
 import torch.nn.functional as F
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.envs.metaworld import TASK_DESCRIPTIONS, MetaworldEnv
-from scheduling import preserve_scheduling
+from scheduling import preserve_scheduling, quiet_torchcodec_warning
 from tqdm import tqdm
 
 warnings.filterwarnings("ignore", message="Cannot enable progress bars")  # (that variable outranking LeRobot)
@@ -268,6 +268,7 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
 
 
 def main() -> None:
+    quiet_torchcodec_warning()
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--root", type=Path, required=True,
                         help="dataset folder (must not exist, unless a recording into it stopped: it continues)")

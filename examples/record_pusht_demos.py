@@ -18,7 +18,7 @@ import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.envs.configs import PushtEnv
 from pusht_expert import PushTExpert
-from scheduling import preserve_scheduling
+from scheduling import preserve_scheduling, quiet_torchcodec_warning
 from tqdm import tqdm
 
 
@@ -74,6 +74,7 @@ def record(
 
 
 def main() -> None:
+    quiet_torchcodec_warning()
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--root", type=Path, required=True, help="dataset folder (must not exist)")
     parser.add_argument("--episodes", type=int, default=20)

@@ -14,15 +14,13 @@ is something to learn. Evaluation is offline: token accuracy of the checkpoint o
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.policies.factory import make_pre_post_processors
-from scheduling import preserve_scheduling, run
+from scheduling import lerobot_command, preserve_scheduling, quiet_torchcodec_warning
 
 from lerobot_rt1 import RT1Policy
 from lerobot_rt1.instruction_embedding import shared_embedder
@@ -93,6 +91,7 @@ def offline_eval(checkpoint: Path, root: Path) -> dict:
 
 
 def main() -> None:
+    quiet_torchcodec_warning()
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("outputs/rt1_contract"))
     parser.add_argument("--episodes", type=int, default=12)
@@ -103,15 +102,14 @@ def main() -> None:
         raise SystemExit(f"{ERROR}{args.out} exists; choose another --out")
     build(args.out / "dataset", args.episodes, args.length, seed=0)
     print(f"Built {args.episodes} episodes in {args.out / 'dataset'}", flush=True)
-    run([
-        str(Path(sys.executable).parent / "lerobot-train"), "--policy.type=rt1",
+    lerobot_command(
+        "lerobot-train", "--policy.type=rt1",
         "--dataset.repo_id=local/rt1_contract", f"--dataset.root={args.out / 'dataset'}",
         "--policy.device=cpu", "--policy.push_to_hub=false", *TINY,
         "--policy.instruction_key=observation.language_embedding",
         "--policy.discrete_action_dims=[0]", "--policy.discrete_action_classes=[3]",
         f"--steps={args.steps}", "--batch_size=8", "--num_workers=0", f"--save_freq={args.steps}",
-        f"--log_freq={max(1, args.steps // 10)}", f"--output_dir={args.out / 'train'}",
-    ], check=True, env={**os.environ, "HF_HUB_OFFLINE": "1"})
+        f"--log_freq={max(1, args.steps // 10)}", f"--output_dir={args.out / 'train'}", echo=True)
     checkpoint = args.out / "train/checkpoints/last/pretrained_model"
     print("Offline evaluation on the data:", offline_eval(checkpoint, args.out / "dataset"))
     print(f"Reload and run: python examples/load_pretrained.py {checkpoint}")

@@ -17,6 +17,9 @@ control loop may run real-time on purpose, and importing or running the policy l
   times before they sleep, and two jobs sharing the cores spend each other's time spinning.
 - ``lerobot_command(name, *args)`` runs one of LeRobot's command lines that way, offline, with
   ``CPU_TRAINING_ENV``: the one way this project's scripts and tests launch them.
+- ``quiet_torchcodec_warning()``: on a machine without the FFmpeg libraries torchcodec loads, LeRobot
+  warns with torchcodec's ~40-line loading traceback each time it picks a video decoder; a script's own
+  process, and the command lines it echoes, show one line instead (the full text stays in the logs).
 
 Where the platform has no ``sched_*`` calls (macOS, Windows), both are plain pass-throughs.
 """
@@ -24,6 +27,7 @@ Where the platform has no ``sched_*`` calls (macOS, Windows), both are plain pas
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import subprocess
 import sys
@@ -89,13 +93,59 @@ same numbers either way; the process keeps its peak memory resident). ``lerobot_
 the commands it starts; in a shell, put them before ``lerobot-train``."""
 
 
+TORCHCODEC_NOTE = ("LeRobot: torchcodec cannot load here (no FFmpeg libraries it supports); videos are decoded "
+                   "with PyAV.")
+_TORCHCODEC_START, _TORCHCODEC_END = b"Could not load libtorchcodec", b"Falling back to 'pyav'"
+
+
+class _OneLineTorchcodecWarning(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        if "libtorchcodec" in str(record.msg):
+            record.msg, record.args = TORCHCODEC_NOTE, ()
+        return True
+
+
+def quiet_torchcodec_warning() -> None:
+    """Show LeRobot's torchcodec warning (``lerobot.utils.import_utils``) as ``TORCHCODEC_NOTE`` in this process."""
+    logger = logging.getLogger("lerobot.utils.import_utils")
+    if not any(isinstance(f, _OneLineTorchcodecWarning) for f in logger.filters):
+        logger.addFilter(_OneLineTorchcodecWarning())
+
+
+class _Echo:
+    """A child's output to this terminal as it comes (progress bars redraw with "\r"), with LeRobot's
+    torchcodec warning block (from its first line to "Falling back to 'pyav'") shown as one line."""
+
+    def __init__(self):
+        self._pending, self._skipping = b"", False
+
+    def write(self, chunk: bytes) -> None:
+        lines = (self._pending + chunk).split(b"\n")
+        self._pending = lines.pop()
+        out = []
+        for line in lines:
+            if not self._skipping and _TORCHCODEC_START in line:
+                self._skipping = True
+                out.append(TORCHCODEC_NOTE.encode())
+            if not self._skipping:
+                out.append(line)
+            elif _TORCHCODEC_END in line:
+                self._skipping = False
+        text = b"".join(line + b"\n" for line in out)
+        if not self._skipping and _TORCHCODEC_START[:8] not in self._pending:
+            text, self._pending = text + self._pending, b""
+        sys.stdout.buffer.write(text)
+        sys.stdout.flush()
+
+
 def lerobot_command(name: str, *args: str, log: Path | None = None, echo: bool = False,
                     env: dict | None = None, timeout: float | None = None) -> str:
     """Run one of LeRobot's command lines (``lerobot-train``, ``lerobot-eval``, ...) of this Python
     environment, offline, at the normal scheduling class (``popen``), with ``CPU_TRAINING_ENV``; returns
     its output (also written to ``log``, and to this terminal with ``echo``). Offline and headless MuJoCo
     unless ``env`` (default: this process's environment) says otherwise. A failure raises
-    ``subprocess.CalledProcessError`` carrying the output."""
+    ``subprocess.CalledProcessError`` carrying the output. The echo shows LeRobot's torchcodec warning as one
+    line (``quiet_torchcodec_warning``); the log and the returned output keep all of it."""
     exe = Path(sys.executable).parent / name
     cmd = [str(exe) if exe.exists() else name, *args]
     defaults = {**CPU_TRAINING_ENV, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", "TOKENIZERS_PARALLELISM": "false"}
@@ -103,6 +153,7 @@ def lerobot_command(name: str, *args: str, log: Path | None = None, echo: bool =
     if echo:
         print("$ " + " ".join(cmd), flush=True)
     output = bytearray()
+    echoed = _Echo() if echo else None
     proc = popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=child_env)
     killer = threading.Timer(timeout, proc.kill) if timeout is not None else None  # fires even if it is silent
     if killer is not None:
@@ -113,9 +164,8 @@ def lerobot_command(name: str, *args: str, log: Path | None = None, echo: bool =
             output += chunk
             if f is not None:
                 f.write(chunk)
-            if echo:
-                sys.stdout.buffer.write(chunk)
-                sys.stdout.flush()
+            if echoed is not None:
+                echoed.write(chunk)
         proc.wait()
     if killer is not None:
         killer.cancel()

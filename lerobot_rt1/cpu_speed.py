@@ -32,6 +32,7 @@ from lerobot_rt1.cpu_features import onednn_linear_pays
 from lerobot_rt1.film_efficientnet import KerasPaddedConv2d
 from lerobot_rt1.transformer import Linear
 
+
 def resolved(option: bool | None, name: str) -> bool:
     """An option's value, ``None`` (automatic) resolved for this CPU (see the module docstring)."""
     if option is not None:
@@ -176,7 +177,8 @@ class OneDNNLinear(Linear):
         self._packed.clear()
 
     def __getstate__(self):
-        """Copied and pickled without the reordered weights (oneDNN's opaque tensors are neither)."""
+        """Copied (``copy.deepcopy``, ``torch.save``) without the reordered weights: oneDNN's opaque tensors
+        cannot be."""
         return {**super().__getstate__(), "_packed": {}}
 
     def train(self, mode: bool = True):

@@ -56,12 +56,13 @@ def upgrade_saved_fields(saved: dict[str, Any]) -> dict[str, Any]:
 @contextlib.contextmanager
 def upgraded_config_folder(pretrained_name_or_path: str | Path) -> Iterator[str | Path]:
     """``pretrained_name_or_path`` itself, or, for a local 0.1 checkpoint folder, a temporary folder holding
-    its upgraded ``config.json`` (a Hub repo id is passed on as it is). A path that names no folder is an
-    error saying so (not a Hub repo id error)."""
+    its upgraded ``config.json`` (a Hub repo id is passed on as it is). A path that names no folder and is no
+    repo id (``user/name``) is an error saying so, not the Hub's validation error."""
     folder = Path(pretrained_name_or_path)
     if not folder.is_dir():
-        if folder.is_absolute() or str(pretrained_name_or_path).startswith("."):
-            raise FileNotFoundError(f"{folder}: no such folder (a saved policy, e.g. .../pretrained_model).")
+        if folder.is_absolute() or folder.parts[:1] in ((".",), ("..",)) or len(folder.parts) != 2:
+            raise FileNotFoundError(f"{folder}: no such folder (a saved policy folder, e.g. .../pretrained_model, "
+                                    "or a Hub repo id user/name).")
         yield pretrained_name_or_path
         return
     config_file = folder / CONFIG_NAME

@@ -67,9 +67,9 @@ def rt1_section(config: RT1Config, evaluation: dict | None = None) -> str:
         "Robotics Transformer 1 (Brohan et al. 2022, [arXiv:2212.06817](https://arxiv.org/abs/2212.06817)) through "
         "the `lerobot_policy_rt1` plugin for LeRobot (install it from its source, `pip install -e .` in a clone; "
         "then `RT1Policy.from_pretrained`, `lerobot-eval --policy.path=...`). Each camera frame goes through a "
-        "FiLM-EfficientNet conditioned on the instruction (Universal Sentence Encoder, 512-d), TokenLearner compresses it to a few tokens, and a "
-        f"decoder-only transformer over {config.n_obs_steps} frames predicts one of {config.num_bins} tokens per "
-        "action dimension.", "",
+        "FiLM-EfficientNet conditioned on the instruction (Universal Sentence Encoder, 512-d), TokenLearner "
+        f"compresses it to a few tokens, and a decoder-only transformer over {config.n_obs_steps} frames predicts "
+        f"one of {config.num_bins} tokens per action dimension.", "",
         f"- cameras: {cameras}, resized to {tuple(config.image_size)}",
         f"- instruction: {instruction}",
         f"- state: {state}",

@@ -233,9 +233,6 @@ def visualize(checkpoint: Path, dataset_root: Path, out: Path, episode: int = 0,
     from lerobot.policies.factory import make_pre_post_processors
 
     checkpoint, dataset_root, out = Path(checkpoint), Path(dataset_root), Path(out)
-    if not checkpoint.is_dir() and (checkpoint.is_absolute() or checkpoint.parts[0] in (".", "..")
-                                    or len(checkpoint.parts) != 2):
-        raise FileNotFoundError(f"--checkpoint {checkpoint}: no such folder (a saved policy folder or a Hub repo id).")
     if not (dataset_root / "meta/info.json").is_file():
         raise FileNotFoundError(f"{dataset_root} is not a LeRobotDataset folder (no meta/info.json).")
     policy = RT1Policy.from_pretrained(checkpoint)

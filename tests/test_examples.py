@@ -12,8 +12,11 @@ EXAMPLES = Path(__file__).parents[1] / "examples"
 
 
 def run(script: str, *args: str, timeout: int = 900) -> str:
-    """An example in a subprocess, as documented; its output."""
-    return lerobot_command("python", str(EXAMPLES / script), *args, timeout=timeout)
+    """An example in a subprocess, as documented; its output, which holds no traceback (LeRobot's torchcodec
+    warning on a machine without FFmpeg included: one line)."""
+    out = lerobot_command("python", str(EXAMPLES / script), *args, timeout=timeout)
+    assert "Traceback" not in out, out[-3000:]
+    return out
 
 
 def test_quickstart_main_job(tmp_path):

@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from lerobot_rt1.film import FiLM
 from lerobot_rt1.configuration_rt1 import token_grid
+from lerobot_rt1.film import FiLM
 from lerobot_rt1.film_efficientnet import FiLMEfficientNet
 
 

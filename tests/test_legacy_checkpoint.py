@@ -1,7 +1,7 @@
 """A checkpoint written by lerobot_policy_rt1 0.1 (commit 6f84f8e, whose config had fields since renamed or
 dropped and whose preprocessor had no frame formatting or observation check) loads with
-``RT1Policy.from_pretrained`` and acts exactly as that code did; after ``python -m lerobot_rt1.legacy`` it takes and refuses
-what a new checkpoint does, and its run resumes with ``lerobot-train``."""
+``RT1Policy.from_pretrained`` and acts exactly as that code did; after ``python -m lerobot_rt1.legacy`` it takes
+and refuses what a new checkpoint does, and its run resumes with ``lerobot-train``."""
 
 import json
 import logging

@@ -76,6 +76,33 @@ def test_config_module_imports_no_model_code():
                            "'lerobot_rt1.optim']")
 
 
+def test_package_imports_have_no_circle():
+    """The package's own imports (at module level or inside functions) form no cycle."""
+    import ast
+    from pathlib import Path
+
+    package = Path(__file__).parents[1] / "lerobot_rt1"
+    graph = {}
+    for path in package.rglob("*.py"):
+        name = ".".join(("lerobot_rt1", *path.relative_to(package).with_suffix("").parts)).removesuffix(".__init__")
+        imports = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("lerobot_rt1"):
+                imports.add(node.module)
+            elif isinstance(node, ast.Import):
+                imports |= {a.name for a in node.names if a.name.startswith("lerobot_rt1")}
+        graph[name] = imports - {"lerobot_rt1"}  # (the package's __init__ only re-exports)
+    assert len(graph) > 20
+
+    def visit(module, path):
+        assert module not in path, f"import circle: {' -> '.join([*path, module])}"
+        for dependency in graph.get(module, ()):
+            visit(dependency, [*path, module])
+
+    for module in graph:
+        visit(module, [])
+
+
 def test_policy_server_leaves_lerobots_served_types_alone(lerobot_policy_server):
     from lerobot.async_inference import constants
 
@@ -103,3 +130,37 @@ def test_policy_server_names_what_a_lerobot_release_lacks(monkeypatch, lerobot_p
     message = str(error.value)
     assert "\n" not in message and f"lerobot {lerobot.__version__}" in message
     assert "PolicyServer._time_action_chunk" in message and "PolicyServer._predict_action_chunk" not in message
+
+
+def test_policy_config_annotation_is_the_config_class():
+    # LeRobot's own test_get_policy_and_config_classes reads the `config` annotation as a class
+    import inspect
+
+    from lerobot.policies.factory import get_policy_class, make_policy_config
+
+    import lerobot_rt1  # noqa: F401
+
+    policy_cls, config = get_policy_class("rt1"), make_policy_config("rt1")
+    annotation = inspect.signature(policy_cls.__init__).parameters["config"].annotation
+    assert policy_cls.name == "rt1" and isinstance(annotation, type) and issubclass(config.__class__, annotation)
+
+
+def test_processors_from_a_config_whose_features_are_not_filled_yet():
+    # LeRobot's test_policy builds the processors before make_policy fills the features: they work, checking
+    # no cameras or state, formatting every frame, tokenizing actions of the size they come with
+    import torch
+    from lerobot.policies.factory import make_policy_config, make_pre_post_processors
+    from lerobot.utils.constants import ACTION_TOKENS
+
+    import lerobot_rt1  # noqa: F401
+
+    pre, post = make_pre_post_processors(make_policy_config("rt1", device="cpu"), None)
+    batch = pre({"observation.images.cam": torch.randint(0, 256, (2, 48, 64, 3), dtype=torch.uint8),
+                 "action": torch.tensor([[-1.0, 0.0, 1.0], [0.5, -0.5, 0.0]]), "task": ["a", "b"]})
+    image = batch["observation.images.cam"]
+    assert image.dtype == torch.float32 and image.shape == (2, 3, 48, 64) and float(image.max()) <= 1.0
+    assert batch["observation.language.embedding"].shape == (2, 512)
+    tokens = batch[ACTION_TOKENS]
+    assert tokens.shape == (2, 3) and tokens[0].tolist() == [0, 128, 255]
+    torch.testing.assert_close(post(tokens), torch.tensor([[-1.0, 0.0, 1.0], [0.5, -0.5, 0.0]]), atol=1.01 / 256,
+                               rtol=0)

@@ -237,10 +237,11 @@ def test_no_pickle_loading_in_the_package():
     for path in package.rglob("*.py"):
         source = path.read_text()
         assert "torch.load(" not in source, path
+        loads = re.findall(r"\bpickle\.loads?\(|\bimport pickle\b|from pickle import", source)
         if path.name == "policy_server.py":
-            assert source.count("pickle.loads(") == 1 and "pickle.loads(request.data)" in source
+            assert loads == ["import pickle", "pickle.loads("] and "pickle.loads(request.data)" in source
         else:
-            assert "pickle" not in source, path
+            assert not loads, path
 
 
 # Determinism of lerobot-train (same seed, resume) is checked in tests/test_end_to_end.py.

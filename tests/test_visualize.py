@@ -125,7 +125,7 @@ def test_command_lines_meet_bad_arguments_with_one_line(checkpoint_and_dataset, 
     checkpoint, dataset = checkpoint_and_dataset
     cases = [
         (visualize_module, ["--checkpoint", "/nonexistent", "--dataset-root", str(dataset), "--out", "o"],
-         "--checkpoint /nonexistent: no such folder"),
+         "/nonexistent: no such folder"),
         (visualize_module, ["--checkpoint", str(checkpoint), "--dataset-root", str(tmp_path), "--out", "o"],
          "is not a LeRobotDataset folder"),
         (visualize_module, ["--checkpoint", str(checkpoint), "--dataset-root", str(dataset), "--out",

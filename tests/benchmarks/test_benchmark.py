@@ -166,3 +166,20 @@ def test_commit_comparison_child_imports_the_checkout_it_is_given(tmp_path, monk
         compare_commits.main()
     assert capsys.readouterr().err.strip() == (f"compare_commits.py: error: {tmp_path}: not a checkout of this "
                                                "project (no lerobot_rt1/)")
+
+
+def test_precision_section_times_both_precisions_and_each_acting_speedup(monkeypatch):
+    """For each model size: training in fp32 and under bf16 autocast, acting in fp32, under autocast and without
+    each acting speed-up, with the tokens each variant gives against fp32's; and its rows in the table."""
+    tiny = {k: v for k, v in TINY.items() if k not in ("device", "pretrained_backbone_weights")}
+    monkeypatch.setattr(bench, "MODEL_SIZES", {"tiny": ({**tiny, "image_size": HW}, HW, 3)})
+    result = bench._precision_and_speedups("cpu", repeats=2, steps=4)["tiny"]
+    assert {"fp32", "bf16_amp"} <= set(result["train"])
+    act = result["act"]
+    assert set(act) == {"steps", "fp32", "bf16_autocast", "fp32_no_batchnorm_folding", "fp32_no_onednn_linear"}
+    assert act["fp32"]["n"] == act["bf16_autocast"]["n"] == 4 and act["fp32"]["tokens_equal"] == 1.0
+    # the speed-ups change no token (up to float rounding on a near-tie, which random weights rarely give)
+    assert min(act[f"fp32_no_{option}"]["tokens_equal"] for option in ("batchnorm_folding", "onednn_linear")) >= 0.9
+    table = bench.markdown_table({"machine": {"device": "cpu", "name": "x", "torch_threads": 1, "torch": "t"},
+                                  "peak_memory": {"rss_mb": 1}, "precision": {"tiny": result}})
+    assert "tiny (48 px): training step fp32 / bf16 autocast" in table and "without / with batchnorm folding" in table
