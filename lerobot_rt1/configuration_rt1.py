@@ -150,7 +150,7 @@ class RT1Config(PreTrainedConfig):
         cpu_float32_depthwise: 5x5 and stride-2 depthwise convs in float32 under CPU bfloat16 autocast.
         cpu_fold_batchnorm: gradient-free evaluation through a BatchNorm-folded copy of the backbone (acting).
         cpu_onednn_linear: the transformer's float32 inference through oneDNN's inner product (acting; automatic
-            on AMD and AVX2 CPUs).
+            on AMD and AVX2 CPUs for transformers at least 512 wide).
     """
 
     # Inputs and outputs.

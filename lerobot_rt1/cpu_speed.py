@@ -15,7 +15,8 @@ when ``RT1`` is built:
   change);
 - ``cpu_onednn_linear``: the transformer's linear layers run oneDNN's inner product on a weight reordered
   once into its blocked layout (float32 acting on AMD and AVX2 CPUs, where MKL's sgemm reaches a fraction
-  of the machine at RT-1's shapes; the reordered copy belongs to the layer, 77 MB at full size).
+  of the machine at RT-1's shapes; automatic only for transformers of RT-1's width, it costs at 128; the
+  reordered copy belongs to the layer, 77 MB at full size).
 
 What the CPU has (``cpu_features``) decides the automatic choices.
 """
@@ -33,11 +34,21 @@ from lerobot_rt1.film_efficientnet import KerasPaddedConv2d
 from lerobot_rt1.transformer import Linear
 
 
-def resolved(option: bool | None, name: str) -> bool:
-    """An option's value, ``None`` (automatic) resolved for this CPU (see the module docstring)."""
+ONEDNN_LINEAR_MIN_WIDTH = 512
+"""The transformer width from which oneDNN's inner product pays: 1.08x ``select_action`` at RT-1's 512, 0.92x
+at the CPU-sized configs' 128, on a 2-core Zen 3 (``benchmarks/results/benchmark_cpu_precision_amd_zen3.json``)."""
+
+
+def resolved(config, name: str) -> bool:
+    """The config's option ``name``, ``None`` (automatic) resolved for this CPU and model: on, except the oneDNN
+    linear, which is on where the CPU takes it (``onednn_linear_pays``) and the transformer is at least
+    ``ONEDNN_LINEAR_MIN_WIDTH`` wide."""
+    option = getattr(config, name)
     if option is not None:
         return option
-    return onednn_linear_pays() if name == "cpu_onednn_linear" else True
+    if name == "cpu_onednn_linear":
+        return onednn_linear_pays() and config.dim_model >= ONEDNN_LINEAR_MIN_WIDTH
+    return True
 
 
 # ---- depthwise convolutions ---------------------------------------------------------------------------
@@ -229,8 +240,8 @@ def speed_up_encoder(encoder: nn.Module, tap_grad: bool = True, float32_under_au
 
 def apply_cpu_speedups(model: nn.Module, config) -> None:
     """Swap, in ``model`` (an ``RT1``), the modules the config's CPU options (``cpu_*``) concern."""
-    speed_up_encoder(model.vision, tap_grad=resolved(config.cpu_depthwise_tap_grad, "cpu_depthwise_tap_grad"),
-                     float32_under_autocast=resolved(config.cpu_float32_depthwise, "cpu_float32_depthwise"),
-                     fold=resolved(config.cpu_fold_batchnorm, "cpu_fold_batchnorm"))
-    if resolved(config.cpu_onednn_linear, "cpu_onednn_linear"):
+    speed_up_encoder(model.vision, tap_grad=resolved(config, "cpu_depthwise_tap_grad"),
+                     float32_under_autocast=resolved(config, "cpu_float32_depthwise"),
+                     fold=resolved(config, "cpu_fold_batchnorm"))
+    if resolved(config, "cpu_onednn_linear"):
         speed_up_transformer(model.transformer)

@@ -27,6 +27,8 @@ from pprint import pformat
 
 import draccus
 
+logger = logging.getLogger(__name__)
+
 # What this server takes from LeRobot's, checked when it starts.
 _SPEC_FIELDS = {"policy_type", "pretrained_name_or_path", "device", "lerobot_features", "actions_per_chunk",
                 "rename_map"}
@@ -120,7 +122,7 @@ def serve(cfg) -> None:
     import grpc
     from lerobot.transport import services_pb2_grpc
 
-    logging.info(pformat(asdict(cfg)))
+    logger.info(pformat(asdict(cfg)))
     server_impl = _server_class()(cfg)
     server = grpc.server(futures.ThreadPoolExecutor(max_workers=4))
     services_pb2_grpc.add_AsyncInferenceServicer_to_server(server_impl, server)

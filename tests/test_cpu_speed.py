@@ -166,7 +166,11 @@ def test_each_speedup_is_an_option_of_the_config(monkeypatch):
 
     for pays in (True, False):
         monkeypatch.setattr(cpu_speed, "onednn_linear_pays", lambda pays=pays: pays)
-        assert built() == {"tap_grad": True, "float32": True, "fold": True, "onednn": pays}
+        # the oneDNN linear only where the CPU takes it and the transformer is RT-1's width (it costs at 128)
+        assert built() == {"tap_grad": True, "float32": True, "fold": True, "onednn": False}  # 64 wide
+        wide = dict(dim_model=cpu_speed.ONEDNN_LINEAR_MIN_WIDTH, num_heads=2, head_dim=32)
+        assert built(**wide) == {"tap_grad": True, "float32": True, "fold": True, "onednn": pays}
+        assert built(**wide, cpu_onednn_linear=True)["onednn"] and built(cpu_onednn_linear=True)["onednn"]
     off = dict(cpu_depthwise_tap_grad=False, cpu_float32_depthwise=False, cpu_fold_batchnorm=False,
                cpu_onednn_linear=False)
     assert built(**off) == dict.fromkeys(("tap_grad", "float32", "fold", "onednn"), False)

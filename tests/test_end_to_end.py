@@ -41,6 +41,11 @@ def test_train_writes_lerobot_checkpoints(trained):
     assert (root / "run/checkpoints/000002/training_state").is_dir()
     config = json.loads((model_dir / "config.json").read_text())
     assert config["type"] == "rt1" and config["n_obs_steps"] == 6
+    # the policy's config and the run's say the same of the data (LeRobot writes train_config.json from it)
+    policy = json.loads((model_dir / "train_config.json").read_text())["policy"]
+    for field in ("dataset_fps", "dataset_tasks", "action_feature_names"):
+        assert config[field] == policy[field], field
+    assert config["dataset_fps"] == 10 and len(config["dataset_tasks"]) >= 1
 
 
 def test_resume_continues_the_run(trained):

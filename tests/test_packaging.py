@@ -58,3 +58,15 @@ def test_torch_and_torchvision_ranges_are_lerobots():
         ours = next(Requirement(r) for r in project["dependencies"] if _name(r) == name)
         theirs = next(Requirement(r) for r in requires("lerobot") if _name(r) == name and "extra" not in r)
         assert [v in ours.specifier for v in versions] == [v in theirs.specifier for v in versions], (ours, theirs)
+
+
+def test_readme_is_a_short_guide_whose_links_resolve():
+    text = (ROOT / "README.md").read_text()
+    assert len(text.splitlines()) <= 250
+    assert "bash scripts/quickstart.sh" in text and "bash scripts/test.sh" in text
+    for target in re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", text):
+        if not target.startswith("http"):
+            assert (ROOT / target).exists(), f"README.md links to {target}, which does not exist"
+    # every command line it names is installed by the package
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert set(re.findall(r"`(lerobot-rt1-[a-z-]+)", text)) <= set(scripts)
