@@ -1,16 +1,20 @@
 """RT-1's processor pipelines: what happens to a batch before and after the model.
 
-Pre:  rename -> the checkpoint's cameras and state size -> add batch dim -> device -> normalize (actions to
-      [-1, 1]) -> frames to float (B, [T,] 3, H, W) in [0, 1] -> embed the instruction (USE of ``task``) ->
-      bin the actions (writes ``action.tokens``).
-Post: un-bin (tokens -> normalized float actions) -> unnormalize -> CPU.
+Pre:  rename -> the checkpoint's cameras and state size -> add batch dim -> device -> keep the discrete
+      actions' classes -> normalize (actions to [-1, 1]; the state, never the instruction) -> frames to float
+      (B, [T,] 3, H, W) in [0, 1] -> embed the instruction (USE of ``task``) -> bin the actions (writes
+      ``action.tokens``).
+Post: un-bin (tokens -> normalized float actions) -> unnormalize -> the discrete actions' classes back -> CPU.
+
+What is normalized is carried in the saved steps, not in the statistics: LeRobot's normalizer lists the
+observation keys it may touch (``normalize_observation_keys``: never the instruction vector), and the
+discrete action dims bypass it (``rt1_action_classes``), so statistics or features that ``lerobot-train``
+passes over the saved ones (a fine-tune, a resume) cannot scale a class index or an instruction.
 """
 
-import copy
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 import torch
 from lerobot.configs.types import FeatureType, PipelineFeatureType, PolicyFeature
 from lerobot.processor import (
@@ -31,11 +35,9 @@ from lerobot_rt1.instruction_embedding import EMBEDDING_DIM, shared_embedder
 from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION, OBS_NO_INSTRUCTION
 
 NUM_CLIPPED = "action.num_clipped"
-
-# Normalization statistics that make every LeRobot mode the identity on a dimension.
-_IDENTITY_STATS = {"min": -1.0, "max": 1.0, "mean": 0.0, "std": 1.0}
-_IDENTITY_STATS.update({f"q{q:02d}": -1.0 for q in (1, 10)})
-_IDENTITY_STATS.update({f"q{q:02d}": 1.0 for q in (90, 99)})
+ACTION_CLASSES = "action.classes"
+"""Complementary-data key of the discrete action dims' class indices (..., n_discrete), held beside the
+normalizer: written before it (preprocessor) or by the detokenizer (postprocessor)."""
 
 
 def _batch_size(observation: dict[str, Any]) -> int | None:
@@ -262,6 +264,17 @@ class RT1ActionTokenizerStep(_TokenizerConfig, ProcessorStep):
         complementary = dict(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
         if not bool(torch.isfinite(action).all()):
             raise ValueError(f"Non-finite values (NaN/inf) in `{ACTION}` {_locate_bad_rows(action, complementary)}.")
+        if self.discrete_action_dims:
+            classes = complementary.get(ACTION_CLASSES)
+            if classes is None:
+                raise ValueError(
+                    f"`{ACTION}` has discrete dims {self.discrete_action_dims} but this preprocessor kept no class "
+                    f"indices (`{ACTION_CLASSES}`): it lacks the `rt1_action_classes` step before "
+                    "`normalizer_processor` (saved by lerobot_policy_rt1 0.2 or earlier), so the classes would be "
+                    "normalized. Rebuild it: make_rt1_pre_post_processors(policy.config, dataset_stats), then "
+                    "save_pretrained.")
+            action = action.clone()
+            action[..., self.discrete_action_dims] = classes.to(action)
         tokenizer = self._tokenizer(action.shape[-1])
         complementary[ACTION_TOKENS] = tokenizer.tokenize(action)
         complementary[NUM_CLIPPED] = tokenizer.count_out_of_range(action)
@@ -299,22 +312,61 @@ class RT1ActionDetokenizerStep(_TokenizerConfig, PolicyActionProcessorStep):
             )
         return self._tokenizer(action.shape[-1]).detokenize(action)
 
+    def __call__(self, transition: EnvTransition) -> EnvTransition:
+        """Also hands the discrete dims' classes past the unnormalizer (``action.classes``)."""
+        transition = super().__call__(transition)
+        if self.discrete_action_dims:
+            complementary = dict(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
+            complementary[ACTION_CLASSES] = transition[TransitionKey.ACTION][..., self.discrete_action_dims].clone()
+            transition[TransitionKey.COMPLEMENTARY_DATA] = complementary
+        return transition
 
-def _with_identity_stats(stats: dict | None, dims: list[int]) -> dict | None:
-    """A copy of ``stats`` whose action statistics are the identity on ``dims`` (discrete dims keep
-    their class index through the normalizer and unnormalizer)."""
-    if stats is None or not dims or ACTION not in stats:
-        return stats
-    stats = copy.copy(stats)
-    action_stats = {}
-    for name, value in stats[ACTION].items():
-        array = np.array(value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else value, dtype=np.float64,
-                         copy=True)
-        if name in _IDENTITY_STATS and array.ndim == 1:
-            array[dims] = _IDENTITY_STATS[name]
-        action_stats[name] = array
-    stats[ACTION] = action_stats
-    return stats
+
+@ProcessorStepRegistry.register(name="rt1_action_classes")
+@dataclass
+class RT1ActionClassesStep(ProcessorStep):
+    """Keeps the discrete action dims (class indices) out of LeRobot's normalizer, whatever statistics it
+    holds. In the preprocessor (``restore=False``, before ``normalizer_processor``) it copies
+    ``action[..., discrete_action_dims]`` to ``action.classes``, which the tokenizer bins; in the
+    postprocessor (``restore=True``, after ``unnormalizer_processor``) it writes the detokenizer's classes
+    back into those dims. A no-op without an action or without discrete dims."""
+
+    discrete_action_dims: list[int] = field(default_factory=list)
+    restore: bool = False
+
+    def __call__(self, transition: EnvTransition) -> EnvTransition:
+        action = transition.get(TransitionKey.ACTION)
+        if not self.discrete_action_dims or not isinstance(action, torch.Tensor):
+            return transition
+        transition = dict(transition)
+        complementary = dict(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
+        if not self.restore:
+            if action.shape[-1] <= max(self.discrete_action_dims):
+                raise ValueError(f"`{ACTION}` has {action.shape[-1]} dims; the policy's discrete dims are "
+                                 f"{self.discrete_action_dims}.")
+            complementary[ACTION_CLASSES] = action[..., self.discrete_action_dims].clone()
+            transition[TransitionKey.COMPLEMENTARY_DATA] = complementary
+        elif ACTION_CLASSES in complementary:
+            action = action.clone()
+            action[..., self.discrete_action_dims] = complementary[ACTION_CLASSES].to(action)
+            transition[TransitionKey.ACTION] = action
+        return transition
+
+    def get_config(self) -> dict[str, Any]:
+        return {"discrete_action_dims": list(self.discrete_action_dims), "restore": self.restore}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features
+
+
+def normalized_observation_keys(config: RT1Config) -> set[str]:
+    """The observation keys LeRobot's normalizer may touch: every input feature but a precomputed instruction
+    vector (``instruction_key``); before the features are known, the state only (frames are not
+    normalized by default and no other observation reaches the model)."""
+    keys = set(config.input_features or {}) or {OBS_STATE}
+    return keys - {config.instruction_key}
 
 
 def make_rt1_pre_post_processors(
@@ -329,18 +381,15 @@ def make_rt1_pre_post_processors(
     ``config`` without features yet (LeRobot builds processors before ``make_policy`` fills them) gives
     pipelines that check no cameras or state size, format every ``observation.image*`` frame and tokenize
     actions of the size they come with."""
-    stats = _with_identity_stats(dataset_stats, list(config.discrete_action_dims))
-    # LeRobot's default steps; a precomputed instruction embedding (``instruction_key``) is not normalized
-    view = copy.copy(config)
-    view.input_features = {k: v for k, v in (config.input_features or {}).items() if k != config.instruction_key}
-    view.output_features = dict(config.output_features or {})
-    default = make_default_policy_processor_steps(view, stats)
+    default = make_default_policy_processor_steps(config, dataset_stats)
+    default.normalize.normalize_observation_keys = normalized_observation_keys(config)
     state = config.robot_state_feature
     input_steps: list[ProcessorStep] = [
         default.rename_observations,
         RT1ObservationCheckStep(cameras=list(config.image_features), state_dim=state.shape[0] if state else None),
         default.add_batch_dim,
         default.to_device,
+        RT1ActionClassesStep(list(config.discrete_action_dims)),
         default.normalize,
         RT1ImageFormatStep(cameras=list(config.image_features)),
     ]
@@ -352,11 +401,13 @@ def make_rt1_pre_post_processors(
     tokenizer = tokenizer_fields(config)
     input_steps.append(RT1ActionTokenizerStep(**tokenizer))
     output_steps: list[ProcessorStep] = [RT1ActionDetokenizerStep(**tokenizer), default.unnormalize,
+                                         RT1ActionClassesStep(list(config.discrete_action_dims), restore=True),
                                          default.to_cpu]
     return make_policy_processor_pipelines(input_steps, output_steps)
 
 
 __all__ = [
+    "RT1ActionClassesStep",
     "RT1ActionDetokenizerStep",
     "RT1ObservationCheckStep",
     "RT1ActionTokenizerStep",
