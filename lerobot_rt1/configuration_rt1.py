@@ -129,6 +129,14 @@ class RT1Config(PreTrainedConfig):
             0..A-1); empty: token k predicts dim k. Google's checkpoints emit their tokens in the order of
             the gin macro ``ACTION_ORDER``, not in the order of the flattened action.
 
+    Fine-tuning a checkpoint on data of another layout (``lerobot-train --policy.path=<checkpoint>`` on a
+    dataset with other cameras, action size or action names, ``lerobot_rt1.fine_tune``):
+        action_name_map: ``{dataset action name: checkpoint action name}``, the dataset dims whose action
+            token slots keep their pretrained meaning (e.g. the fractal copy's ``x`` onto Google's
+            ``world_vector.0``); the other dims' slots start fresh. Empty: every slot starts fresh.
+        base_checkpoint / base_kept / base_fresh: written when a policy is made that way: the checkpoint its
+            weights came from, what carried over and what was initialised fresh (the model card says it).
+
     Training preset:
         random_shift: augmentation, zero-pad then random-crop by this fraction of (H, W); RT-1 pads 20/256
             and 50/320 of its 256x320 frames. (0, 0) turns it off.
@@ -206,6 +214,12 @@ class RT1Config(PreTrainedConfig):
     discrete_action_classes: list[int] = field(default_factory=list)
     discrete_action_decoding: str = "classes"
     action_token_order: list[int] = field(default_factory=list)
+
+    # Fine-tuning onto another data layout.
+    action_name_map: dict[str, str] = field(default_factory=dict)
+    base_checkpoint: str | None = None
+    base_kept: list[str] = field(default_factory=list)
+    base_fresh: list[str] = field(default_factory=list)
 
     # Training preset.
     random_shift: tuple[float, float] = (20 / 256, 50 / 320)

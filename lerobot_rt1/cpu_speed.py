@@ -33,7 +33,6 @@ from lerobot_rt1.cpu_features import onednn_linear_pays
 from lerobot_rt1.film_efficientnet import KerasPaddedConv2d
 from lerobot_rt1.transformer import Linear
 
-
 ONEDNN_LINEAR_MIN_WIDTH = 512
 """The transformer width from which oneDNN's inner product pays: 1.08x ``select_action`` at RT-1's 512, 0.92x
 at the CPU-sized configs' 128, on a 2-core Zen 3 (``benchmarks/results/benchmark_cpu_precision_amd_zen3.json``)."""

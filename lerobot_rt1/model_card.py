@@ -20,7 +20,7 @@ from lerobot_rt1.configuration_rt1 import RT1Config
 # Fields that describe the run or the machine, not the model.
 _NOT_ARCHITECTURE = {"input_features", "output_features", "device", "push_to_hub", "repo_id", "private", "tags",
                      "license", "pretrained_path", "pretrained_revision", "use_peft", "dataset_fps", "dataset_tasks",
-                     "action_feature_names"}
+                     "action_feature_names", "base_checkpoint", "base_kept", "base_fresh"}
 
 CITATION = """@article{brohan2022rt1,
   title   = {RT-1: Robotics Transformer for Real-World Control at Scale},
@@ -76,6 +76,9 @@ def rt1_section(config: RT1Config, evaluation: dict | None = None) -> str:
         f"- action: {config.action_dim}-d, {config.num_bins} bins per dimension ({config.action_binning} binning)",
         "",
     ]
+    if config.base_checkpoint:
+        lines += [f"Fine-tuned from `{config.base_checkpoint}` onto this data's layout: kept "
+                  f"{', '.join(config.base_kept)}; initialised fresh: {', '.join(config.base_fresh)}.", ""]
     diffs = differences_from_default(config)
     if diffs:
         lines += ["Fields that differ from a new policy's (`RT1Config()`, what `--policy.type=rt1` starts from; "

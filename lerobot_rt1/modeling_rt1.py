@@ -29,6 +29,7 @@ from lerobot_rt1.augmentation import random_shift
 from lerobot_rt1.configuration_rt1 import RT1Config
 from lerobot_rt1.cpu_speed import apply_cpu_speedups
 from lerobot_rt1.film_efficientnet import FiLMEfficientNet
+from lerobot_rt1.fine_tune import dataset_layout, fine_tune_onto, layout_changes
 from lerobot_rt1.history import FrameHistory, pad_window
 from lerobot_rt1.instruction_embedding import EMBEDDING_DIM, shared_embedder
 from lerobot_rt1.legacy import warn_if_legacy
@@ -176,7 +177,7 @@ def _check_same_action(config: RT1Config, saved: RT1Config, checkpoint: str) -> 
         raise ValueError(
             f"The checkpoint {checkpoint} was trained for a {saved.action_dim}-d `{ACTION}`, but this policy is "
             f"configured (e.g. from the env's features) for a {config.action_dim}-d action. Evaluate it in an env "
-            "with the same action space."
+            "with the same action space (fine-tune it onto another with lerobot-train --policy.path)."
         )
 
 
@@ -463,17 +464,30 @@ class RT1Policy(PreTrainedPolicy):
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: RT1Config | None = None,
                         strict: bool = True, **kwargs) -> "RT1Policy":
-        """LeRobot's loader, with three differences: a lerobot_policy_rt1 0.1 checkpoint loads
-        (``legacy``); a ``config`` passed in (``lerobot-eval`` builds it from the env) must have the
-        checkpoint's action size; and the backbone's ImageNet weights are never downloaded, since the
-        checkpoint holds every weight. ``strict`` (default True: every key must match, never a half-loaded
-        policy) is LeRobot's."""
+        """LeRobot's loader, with four differences: a lerobot_policy_rt1 0.1 checkpoint loads
+        (``legacy``); made for a dataset of another layout (``lerobot-train --policy.path`` passes
+        ``dataset_meta``: other cameras, action size or action names) it is a new policy for that layout,
+        started from every tensor that carries over (``fine_tune``); otherwise a ``config`` passed in
+        (``lerobot-eval`` builds it from the env) must have the checkpoint's action size; and the backbone's
+        ImageNet weights are never downloaded, since the checkpoint holds every weight. ``strict`` (default
+        True: every key must match, never a half-loaded policy) is LeRobot's."""
         hub = {k: kwargs[k] for k in ("force_download", "resume_download", "proxies", "token", "cache_dir",
                                       "local_files_only", "revision") if k in kwargs}
         saved = RT1Config.from_pretrained(pretrained_name_or_path, **hub)
         if config is None:
             config = saved
         else:
+            dataset_meta = kwargs.get("dataset_meta")
+            if dataset_meta is not None:
+                features, names = dataset_layout(dataset_meta)
+                changes = layout_changes(saved, features, names)
+                if changes:
+                    warn_if_legacy(pretrained_name_or_path)
+                    return fine_tune_onto(cls, pretrained_name_or_path, saved, config, dataset_meta, features, names,
+                                          changes, hub)
+                if config.action_name_map:
+                    raise ValueError("`action_name_map` is for fine-tuning onto data of another layout; this "
+                                     "dataset has the checkpoint's own. Leave it out.")
             _check_same_action(config, saved, str(pretrained_name_or_path))
         warn_if_legacy(pretrained_name_or_path)
         return super().from_pretrained(pretrained_name_or_path, config=config, strict=strict, backbone_weights=False,
