@@ -220,7 +220,7 @@ class RT1Policy(PreTrainedPolicy):
         if config.discrete_action_decoding == "rt1_official":
             valid = torch.ones_like(valid)  # argmax over every token (the detokenizer reads a stray one as 0)
         self.register_buffer("valid_tokens", valid[order], persistent=False)
-        self._default_embedding: tuple[str, Tensor] | None = None  # (text, its embedding), made on first use
+        self._default_embedding: tuple[str | None, Tensor] | None = None  # (text, its embedding), made on first use
         self._use_stride(config.history_stride)
 
     def _use_stride(self, stride: int) -> None:
@@ -315,9 +315,10 @@ class RT1Policy(PreTrainedPolicy):
         return images, instruction, state
 
     def _default_instruction(self) -> Tensor:
-        """The (512,) embedding given to observations without an instruction: ``config.instruction``, else the
-        one task of the training data; a policy trained on several tasks has none to choose (an error says how
-        to give one); one made without a dataset embeds the empty string."""
+        """The (512,) instruction given to observations without one: the embedding of ``config.instruction``,
+        else of the one task of the training data; a policy trained on several tasks has none to choose (an
+        error says how to give one); one made without tasks (a converted Google checkpoint) gets a zero vector,
+        what the official callers pass when there is no instruction (never the embedding of an empty string)."""
         text = self.config.instruction
         if text is None and len(self.config.dataset_tasks) > 1:
             tasks = self.config.dataset_tasks
@@ -326,11 +327,15 @@ class RT1Policy(PreTrainedPolicy):
                 f"No instruction (the observation has no `task`): this RT-1 was trained on {len(tasks)} tasks "
                 f"({shown}). Give it one: --policy.instruction=\"...\" (lerobot-eval, lerobot-rollout) or "
                 "--task=\"...\" (lerobot-rollout, the robot client).")
-        if text is None:
-            text = self.config.dataset_tasks[0] if self.config.dataset_tasks else ""
+        if text is None and self.config.dataset_tasks:
+            text = self.config.dataset_tasks[0]
         if self._default_embedding is None or self._default_embedding[0] != text:  # (asked at every step)
-            embedder = shared_embedder(self.config.instruction_embedder, self.config.instruction_embedder_path)
-            self._default_embedding = (text, embedder([text])[0])
+            if text is None:
+                embedding = torch.zeros(EMBEDDING_DIM)
+            else:
+                embedding = shared_embedder(self.config.instruction_embedder, self.config.instruction_embedder_path)(
+                    [text])[0]
+            self._default_embedding = (text, embedding)
         return self._default_embedding[1]
 
     def _window(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:

@@ -184,7 +184,8 @@ def test_mixed_precision_forward_backward_and_inference(dtype):
 
 def test_observations_without_an_instruction_get_the_default_one():
     # the preprocessor marks observations without a `task`; the policy gives them `instruction`, else its one
-    # training task, else (several tasks) refuses naming the routes; made without a dataset: the empty string
+    # training task, else (several tasks) refuses naming the routes; made without tasks (a converted Google
+    # checkpoint): a zero vector, as the official callers pass, not the embedding of an empty string
     from types import SimpleNamespace
 
     from lerobot_rt1.instruction_embedding import shared_embedder
@@ -214,5 +215,8 @@ def test_observations_without_an_instruction_get_the_default_one():
         step(several, ["", "b"], [True, False])
     several.config.instruction = "a"
     torch.testing.assert_close(step(several, ["", "b"], [True, False]), step(several, ["a", "b"]))
-    fresh = RT1Policy(tiny_config(n_obs_steps=2)).eval()
-    torch.testing.assert_close(step(fresh, ["", ""], [True, True]), step(fresh, ["", ""]))
+    fresh = trained_like(RT1Policy(tiny_config(n_obs_steps=2)))
+    zero = {CAM: frame, OBS_INSTRUCTION: torch.zeros(2, 512)}
+    fresh.reset()
+    torch.testing.assert_close(step(fresh, ["", ""], [True, True]), fresh.step_logits(zero))
+    assert not torch.allclose(step(fresh, ["", ""], [True, True]), step(fresh, ["", ""]))
