@@ -20,6 +20,7 @@ FEED_FORWARD_TYPES = ("linear", "gelu", "swiglu")  # transformer.py
 HISTORY_WARMUPS = ("repeat_first", "grow")  # history.py
 DISCRETE_DECODINGS = ("classes", "rt1_official")  # action_tokenizer.py / RT1Policy
 INSTRUCTION_EMBEDDERS = ("use_multilingual_v3", "tfhub")  # instruction_embedding.py
+INITIALIZATIONS = ("rt1_official", "pytorch")  # initialization.py
 
 # ImageNet's channel statistics, the encoder's input normalisation for new policies.
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -112,6 +113,10 @@ class RT1Config(PreTrainedConfig):
         feed_forward: ``linear`` (RT-1's single Dense), ``gelu`` or ``swiglu``.
         dim_feedforward: hidden width of the ``gelu`` / ``swiglu`` feed-forward (unused by ``linear``).
         dropout: attention-weight and feed-forward dropout (RT-1: 0.1).
+        initialization: how a new policy's layers start: ``rt1_official`` (Keras' defaults, as the official
+            code: glorot-uniform kernels and zero biases, positions included; ``initialization.py``) or
+            ``pytorch`` (PyTorch's module defaults: ``nn.Linear``'s, and N(0, 1) positions). The backbone
+            keeps torchvision's (or ImageNet's) weights either way; a checkpoint overwrites them all.
         autoregressive: the paper's ablation (Table 13), action tokens decoded one dimension at a time from
             the earlier ones. False = RT-1: one pass, zeroed action-token inputs.
 
@@ -206,6 +211,7 @@ class RT1Config(PreTrainedConfig):
     dim_feedforward: int = 512
     dropout: float = 0.1
     autoregressive: bool = False
+    initialization: str = "rt1_official"
 
     # Action tokenizer.
     num_bins: int = 256
@@ -255,6 +261,7 @@ class RT1Config(PreTrainedConfig):
             ("history_warmup", self.history_warmup, HISTORY_WARMUPS),
             ("discrete_action_decoding", self.discrete_action_decoding, DISCRETE_DECODINGS),
             ("instruction_embedder", self.instruction_embedder, INSTRUCTION_EMBEDDERS),
+            ("initialization", self.initialization, INITIALIZATIONS),
         ):
             if value not in allowed:
                 raise ValueError(f"`{name}` must be one of {allowed}, got {value!r}.")

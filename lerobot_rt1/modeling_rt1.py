@@ -31,6 +31,7 @@ from lerobot_rt1.cpu_speed import apply_cpu_speedups
 from lerobot_rt1.film_efficientnet import FiLMEfficientNet
 from lerobot_rt1.fine_tune import dataset_layout, fine_tune_onto, layout_changes
 from lerobot_rt1.history import FrameHistory, pad_window
+from lerobot_rt1.initialization import init_rt1
 from lerobot_rt1.instruction_embedding import EMBEDDING_DIM, shared_embedder
 from lerobot_rt1.legacy import warn_if_legacy
 from lerobot_rt1.token_learner import TokenLearner
@@ -97,6 +98,8 @@ class RT1(nn.Module):
         t = torch.arange(config.n_obs_steps)[:, None]
         k = torch.arange(self.action_dim)[None, :]
         self.register_buffer("readout_index", (t * step + self.tokens_per_frame - 1 + k).flatten(), persistent=False)
+        if config.initialization == "rt1_official":
+            init_rt1(self)
         apply_cpu_speedups(self, config)
         if config.compile_model:
             # Compiled in place: parameter names, and so checkpoints, stay those of the eager model.
