@@ -236,4 +236,5 @@ def fine_tune_onto(policy_cls, path: str | Path, saved: RT1Config, config: RT1Co
     return policy
 
 
-__all__ = ["adapt_config", "adapt_weights", "camera_pairs", "dataset_layout", "fine_tune_onto", "layout_changes", "position_rows"]
+__all__ = ["adapt_config", "adapt_weights", "camera_pairs", "dataset_layout", "fine_tune_onto", "layout_changes",
+           "position_rows"]

@@ -5,8 +5,8 @@ import math
 
 import pytest
 import torch
-
 from helpers import tiny_config
+
 from lerobot_rt1.initialization import keras_fans
 from lerobot_rt1.modeling_rt1 import RT1Policy
 

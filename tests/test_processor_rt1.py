@@ -107,7 +107,8 @@ def test_processors_save_and_reload_in_a_fresh_process(tmp_path: Path):
     saved = json.loads((tmp_path / "policy_preprocessor.json").read_text())
     names = [s.get("registry_name") for s in saved["steps"]]
     assert names == ["rename_observations_processor", "rt1_observation_check", "to_batch_processor", "device_processor",
-                     "rt1_action_classes", "normalizer_processor", "rt1_image_format", "rt1_instruction_embedding", "rt1_action_tokenizer"]
+                     "rt1_action_classes", "normalizer_processor", "rt1_image_format", "rt1_instruction_embedding",
+                     "rt1_action_tokenizer"]
     saved_post = json.loads((tmp_path / "policy_postprocessor.json").read_text())
     post_names = [s.get("registry_name") for s in saved_post["steps"]]
     assert post_names == ["rt1_action_detokenizer", "unnormalizer_processor", "rt1_action_classes",
