@@ -21,6 +21,7 @@ HISTORY_WARMUPS = ("repeat_first", "grow")  # history.py
 DISCRETE_DECODINGS = ("classes", "rt1_official")  # action_tokenizer.py / RT1Policy
 INSTRUCTION_EMBEDDERS = ("use_multilingual_v3", "tfhub")  # instruction_embedding.py
 INITIALIZATIONS = ("rt1_official", "pytorch")  # initialization.py
+FRAME_PREPROCESSINGS = ("resize", "resize_with_pad")  # frames.py / RT1ImageFormatStep
 
 # ImageNet's channel statistics, the encoder's input normalisation for new policies.
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -91,6 +92,11 @@ class RT1Config(PreTrainedConfig):
         pretrained_backbone_weights: torchvision weights enum name for a new policy, or None to start from
             scratch. ``from_pretrained`` never downloads them: the checkpoint holds every weight.
         image_size: (H, W) every frame is resized to (RT-1: 300x300, aspect not kept).
+        frame_preprocessing: what the preprocessor does to a frame first: ``resize`` (nothing; the network
+            resizes it to ``image_size``) or ``resize_with_pad`` (the official callers' preparation of a frame
+            for Google's checkpoints: fit into ``frame_pad_size`` keeping the aspect ratio, zero bars, back to
+            uint8; ``frames.py``). A converted Google checkpoint's default.
+        frame_pad_size: (H, W) of ``resize_with_pad`` (Google's training frames: 256x320).
         image_mean / image_std: the encoder's input normalisation ``(x - mean) / std`` of [0, 1] frames
             (ImageNet's; a converted Google checkpoint carries its own, see ``lerobot_rt1.google.convert``).
         batch_norm_eps: the backbone's BatchNorm epsilon; None keeps torchvision's (1e-5 for B0-B4). Keras,
@@ -191,6 +197,8 @@ class RT1Config(PreTrainedConfig):
     vision_backbone: str = "efficientnet_b3"
     pretrained_backbone_weights: str | None = "EfficientNet_B3_Weights.IMAGENET1K_V1"
     image_size: tuple[int, int] = (300, 300)
+    frame_preprocessing: str = "resize"
+    frame_pad_size: tuple[int, int] = (256, 320)
     image_mean: tuple[float, float, float] = IMAGENET_MEAN
     image_std: tuple[float, float, float] = IMAGENET_STD
     batch_norm_eps: float | None = None
@@ -262,6 +270,7 @@ class RT1Config(PreTrainedConfig):
             ("discrete_action_decoding", self.discrete_action_decoding, DISCRETE_DECODINGS),
             ("instruction_embedder", self.instruction_embedder, INSTRUCTION_EMBEDDERS),
             ("initialization", self.initialization, INITIALIZATIONS),
+            ("frame_preprocessing", self.frame_preprocessing, FRAME_PREPROCESSINGS),
         ):
             if value not in allowed:
                 raise ValueError(f"`{name}` must be one of {allowed}, got {value!r}.")

@@ -31,6 +31,7 @@ from lerobot.utils.constants import ACTION, ACTION_TOKENS, OBS_IMAGE, OBS_STATE
 
 from lerobot_rt1.action_tokenizer import ActionTokenizer
 from lerobot_rt1.configuration_rt1 import RT1Config
+from lerobot_rt1.frames import resize_with_pad
 from lerobot_rt1.instruction_embedding import EMBEDDING_DIM, shared_embedder
 from lerobot_rt1.modeling_rt1 import OBS_INSTRUCTION, OBS_NO_INSTRUCTION
 
@@ -164,9 +165,11 @@ class RT1ImageFormatStep(ObservationProcessorStep):
     """Camera frames as the model takes them: float in [0, 1], channels first. uint8 frames are scaled by
     1/255 and channel-last ones (..., H, W, 3) are permuted; a frame that is not RGB is an error naming it.
     ``cameras``: the policy's (empty, for a pipeline made before the policy's features were known: every
-    ``observation.image*`` key)."""
+    ``observation.image*`` key). ``pad_size`` (H, W): first fit each frame of another size into it as the
+    official RT-1 callers do (``frames.resize_with_pad``, then uint8; ``frame_preprocessing``)."""
 
     cameras: list[str] = field(default_factory=list)
+    pad_size: list[int] | None = None
 
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
         cameras = self.cameras or [key for key in observation if key.startswith(OBS_IMAGE)]
@@ -178,15 +181,22 @@ class RT1ImageFormatStep(ObservationProcessorStep):
                 image = image.movedim(-1, -3)
             if image.dim() < 3 or image.shape[-3] != 3:
                 raise ValueError(f"Camera `{key}` must have 3 (RGB) channels, got shape {tuple(image.shape)}.")
+            if image.dtype != torch.uint8 and not image.is_floating_point():
+                raise TypeError(f"Camera `{key}` must be float in [0, 1] or uint8, got {image.dtype}.")
+            if self.pad_size is not None and tuple(image.shape[-2:]) != tuple(self.pad_size):
+                if image.is_floating_point():  # LeRobot's k / 255 frames back to their uint8 values
+                    image = (image * 255).round().clamp(0, 255).to(torch.uint8)
+                image = resize_with_pad(image, *self.pad_size)
             if image.dtype == torch.uint8:
                 image = image.float() / 255.0
-            elif not image.is_floating_point():
-                raise TypeError(f"Camera `{key}` must be float in [0, 1] or uint8, got {image.dtype}.")
             observation[key] = image
         return observation
 
     def get_config(self) -> dict[str, Any]:
-        return {"cameras": list(self.cameras)}
+        config = {"cameras": list(self.cameras)}
+        if self.pad_size is not None:
+            config["pad_size"] = list(self.pad_size)
+        return config
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
@@ -391,7 +401,8 @@ def make_rt1_pre_post_processors(
         default.to_device,
         RT1ActionClassesStep(list(config.discrete_action_dims)),
         default.normalize,
-        RT1ImageFormatStep(cameras=list(config.image_features)),
+        RT1ImageFormatStep(cameras=list(config.image_features), pad_size=list(config.frame_pad_size)
+                           if config.frame_preprocessing == "resize_with_pad" else None),
     ]
     embedder = {"embedder": config.instruction_embedder, "embedder_path": config.instruction_embedder_path}
     if config.instruction_key is None:

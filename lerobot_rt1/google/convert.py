@@ -140,6 +140,7 @@ def official_config(shapes: dict[str, tuple[int, ...]], normalization: tuple[np.
         n_obs_steps=positions // (image_tokens + action_dim),
         dataset_fps=RT1_CONTROL_HZ,
         history_warmup="grow",
+        frame_preprocessing="resize_with_pad",
         instruction_key=INSTRUCTION,
         instruction_embedder="tfhub",
         instruction_embedder_path=embedder_path,
