@@ -35,7 +35,7 @@ def test_train_writes_lerobot_checkpoints(trained):
     assert len(losses(log)) == 4 and all(value > 0 for value in losses(log))
     model_dir = root / "run/checkpoints/000004/pretrained_model"
     for name in ("config.json", "model.safetensors", "train_config.json", "policy_preprocessor.json",
-                 "policy_postprocessor.json", "policy_preprocessor_step_4_normalizer_processor.safetensors",
+                 "policy_postprocessor.json", "policy_preprocessor_step_5_normalizer_processor.safetensors",
                  "policy_postprocessor_step_1_unnormalizer_processor.safetensors"):
         assert (model_dir / name).is_file(), name
     assert (root / "run/checkpoints/000002/training_state").is_dir()

@@ -172,8 +172,9 @@ def training_losses(out: Path, log_freq: int) -> list[tuple[int, float]]:
 
 
 def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, seed: int, size: int, config: Path,
-          extra: tuple[str, ...] = (), save_every: int = 0) -> float:
+          extra: tuple[str, ...] = (), save_every: int = 0, start: list[str] | None = None) -> float:
     """Train ``policy`` for ``steps``; returns the training wall time in seconds (all legs together).
+    ``start``: the policy's arguments instead of ``POLICIES[policy]["train"]`` (e.g. ``--policy.path=...``).
 
     A finished run is reused, also one continued to a longer schedule since (then the ``steps`` schedule's
     wall, kept in ``finished_schedules.json``; ``step_checkpoint`` is its model); a run with fewer steps (a
@@ -216,7 +217,8 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
         shutil.rmtree(out)
     for stale in out.parent.glob(leg_log_name(out)):  # legs of a run no longer there
         stale.unlink()
-    args = [*POLICIES[policy]["train"](config, size), f"--dataset.repo_id=local/{dataset.name}",
+    policy_args = POLICIES[policy]["train"](config, size) if start is None else start
+    args = [*policy_args, f"--dataset.repo_id=local/{dataset.name}",
             f"--dataset.root={dataset}", "--dataset.video_backend=pyav", "--policy.device=cpu",
             "--policy.push_to_hub=false", "--num_workers=1", f"--steps={steps}", f"--batch_size={batch_size}",
             f"--save_freq={save_freq}", f"--output_dir={out}", f"--seed={seed}", f"--log_freq={min(25, steps)}", *extra]

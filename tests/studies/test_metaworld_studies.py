@@ -536,3 +536,29 @@ def test_compare_runs(tmp_path, monkeypatch, capsys):
     (tmp_path / "two" / "results.json").write_text(json.dumps(b))
     with pytest.raises(SystemExit, match=r"has no rt1/default evaluation of 1 of its 50 tasks \(first: door-open"):
         main()
+
+
+def test_pretrain_then_fine_tune_against_scratch(tmp_path):
+    # the ML45-style study at CI size: a recording of two tasks, one held out; pretrain on the other, then
+    # the held-out task fine-tuned from the pretrained model and trained from scratch on its first demonstration
+    run("metaworld_multitask.py", f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'rec'}", "--tasks", "reach-v3",
+        "push-v3", "--episodes=2", "--size=64", "--record-max-steps=150", "--render=flat", "--policies", "rt1",
+        "--act-check=reach-v3",
+        "--until=record")
+    args = [f"--recording={tmp_path / 'mw/dataset'}", f"--out={tmp_path / 'ml'}", f"--results={tmp_path / 'res'}",
+            "--held-out", "push-v3", "--demos=1", "--pretrain-steps=2", "--finetune-steps=2", "--batch-size=2",
+            "--size=64", "--eval-episodes=1", "--eval-max-steps=3",
+            f"--config={STUDY.parents[1] / 'configs/quickstart.json'}"]
+    run("pretrain_finetune.py", *args)
+    results = json.loads((tmp_path / "res/results.json").read_text())
+    assert results["pretrain"]["tasks"] == 1 and results["pretrain"]["episodes"] == 2
+    assert results["pretrain"]["steps_done"] == 2
+    push = results["runs"]["push-v3"]
+    assert push["pretrained"]["demos"] == push["scratch"]["demos"] == [2]  # push's first demonstration
+    for arm in ("pretrained", "scratch"):
+        assert push[arm]["eval"]["episodes"] == 1 and push[arm]["eval"]["seeds"] == [100_000]
+    train_config = json.loads((tmp_path / "ml/push-v3/pretrained/checkpoints/last/pretrained_model/train_config.json")
+                              .read_text())
+    assert train_config["policy"]["pretrained_path"].endswith("pretrain/checkpoints/000002/pretrained_model")
+    assert train_config["dataset"]["episodes"] == [2]
+    assert "| push-v3 |" in (tmp_path / "res/results.md").read_text()
