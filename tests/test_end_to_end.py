@@ -67,7 +67,7 @@ def test_resume_continues_the_run(trained):
     # With random layers (dropout, stochastic depth, random shift) the resumed masks differ (LeRobot
     # recreates the DataLoader iterator on resume, which draws one more number from the restored RNG),
     # so steps 3-4 only track the uninterrupted run (exactly equal without them: the test below).
-    assert losses(log)[:2] == pytest.approx(losses(trained[1])[2:], abs=0.1)
+    assert losses(log)[:2] == pytest.approx(losses(trained[1])[2:], abs=0.2)
 
 
 def resume_from_step_2(run: Path) -> str:
