@@ -538,18 +538,20 @@ def test_compare_runs(tmp_path, monkeypatch, capsys):
         main()
 
 
-def test_pretrain_then_fine_tune_against_scratch(tmp_path):
+def test_pretrain_then_fine_tune_against_scratch(tmp_path, monkeypatch, capsys):
     # the ML45-style study at CI size: a recording of two tasks, one held out; pretrain on the other, then
     # the held-out task fine-tuned from the pretrained model and trained from scratch on its first demonstration
-    run("metaworld_multitask.py", f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'rec'}", "--tasks", "reach-v3",
-        "push-v3", "--episodes=2", "--size=64", "--record-max-steps=150", "--render=flat", "--policies", "rt1",
-        "--act-check=reach-v3",
-        "--until=record")
+    study_in_process(monkeypatch, capsys, f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'rec'}", "--tasks",
+                     "reach-v3", "push-v3", "--episodes=2", "--size=64", "--record-max-steps=150", "--render=flat",
+                     "--policies", "rt1", "--act-check=reach-v3", "--until=record")
     args = [f"--recording={tmp_path / 'mw/dataset'}", f"--out={tmp_path / 'ml'}", f"--results={tmp_path / 'res'}",
             "--held-out", "push-v3", "--demos=1", "--pretrain-steps=2", "--finetune-steps=2", "--batch-size=2",
             "--size=64", "--eval-episodes=1", "--eval-max-steps=3",
             f"--config={STUDY.parents[1] / 'configs/quickstart.json'}"]
-    run("pretrain_finetune.py", *args)
+    from pretrain_finetune import main
+
+    monkeypatch.setattr(sys, "argv", ["pretrain_finetune.py", *args])
+    main()
     results = json.loads((tmp_path / "res/results.json").read_text())
     assert results["pretrain"]["tasks"] == 1 and results["pretrain"]["episodes"] == 2
     assert results["pretrain"]["steps_done"] == 2
