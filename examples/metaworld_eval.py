@@ -20,7 +20,8 @@ Every other argument is `lerobot-eval`'s, and LeRobot's own evaluation loop runs
   `record_metaworld_demos.py --crop` did.
 - `--no-shadows` renders without MuJoCo's shadows and reflections, as `record_metaworld_demos.py
   --no-shadows` recorded (about 4x cheaper a frame on a CPU); `--no-multisampling` with it also without
-  anti-aliasing (another ~2x), as `--no-multisampling` recorded.
+  anti-aliasing (another ~2x), as `--no-multisampling` recorded; `--no-reflections` keeps the shadows and
+  drops only the floor reflections (with `--no-multisampling`: the study's `--render shadows`).
 - `--max-episode-steps=N` ends an episode after N steps instead of MetaWorld's fixed 500 (LeRobot
   0.6.1's `--env.episode_length` does not reach `MetaworldEnv`). A solved episode ends when it is
   solved either way, so a cap changes only how long a failure may keep trying; use the same cap for
@@ -35,20 +36,21 @@ from pathlib import Path
 from lerobot.envs.metaworld import MetaworldEnv
 
 sys.path.insert(0, str(Path(__file__).parent))
-from record_metaworld_demos import render_without_shadows, resize  # noqa: E402
+from record_metaworld_demos import resize, set_render  # noqa: E402
 from scheduling import quiet_torchcodec_warning
 
 ERROR = f"{Path(__file__).name}: error: "  # a command-line error is this one line
 
 def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: int | None = None,
                         crop: tuple[int, int, int, int] | None = None, shadows: bool = True,
-                        multisampling: bool = True) -> None:
+                        multisampling: bool = True, reflections: bool | None = None) -> None:
     """Change ``MetaworldEnv`` in this process (and the env workers it forks): ``render()`` returns the
     full frame of the latest observation instead of rendering again, episodes last at most
     ``max_episode_steps`` (None: MetaWorld's 500), and the ``pixels`` observation is resized to
     ``observation_size`` squared (None: 480x480 as rendered), from the window ``crop`` = (top, left,
-    height, width) of the frame (None: all of it); ``shadows=False`` renders as ``render_without_shadows``
-    (with ``multisampling``)."""
+    height, width) of the frame (None: all of it); ``shadows``, ``reflections`` (None: as ``shadows``) and
+    ``multisampling`` as ``set_render``."""
+    reflections = shadows if reflections is None else reflections
     if crop is not None and observation_size is None:
         raise ValueError("a crop needs an observation size to resize the window to")
     if not hasattr(MetaworldEnv, "_lerobot_methods"):
@@ -66,8 +68,8 @@ def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: 
     def _ensure_env(self):
         first = self._env is None
         ensure_env(self)
-        if first and not shadows:
-            render_without_shadows(self, multisampling)
+        if first and not (shadows and reflections and multisampling):
+            set_render(self, shadows, reflections, multisampling)
 
     def _format_raw_obs(self, raw_obs):
         observation = format_obs(self, raw_obs)
@@ -94,11 +96,13 @@ def restore_metaworld_env() -> None:
 def main(argv: list[str]) -> None:
     quiet_torchcodec_warning()
     options = {"--max-episode-steps": None, "--observation-size": None}
-    crop, shadows, multisampling, rest = None, True, True, []
+    crop, shadows, reflections, multisampling, rest = None, True, True, True, []
     for arg in argv:
         name, _, value = arg.partition("=")
         if name == "--no-shadows":
-            shadows = False
+            shadows = reflections = False
+        elif name == "--no-reflections":
+            reflections = False
         elif name == "--no-multisampling":
             multisampling = False
         elif name == "--observation-crop":
@@ -114,9 +118,11 @@ def main(argv: list[str]) -> None:
             rest.append(arg)
     if crop is not None and options["--observation-size"] is None:
         raise SystemExit(f"{ERROR}--observation-crop needs --observation-size (the size the window is resized to)")
-    if not multisampling and shadows:
-        raise SystemExit(f"{ERROR}--no-multisampling goes with --no-shadows (as record_metaworld_demos.py records)")
-    patch_metaworld_env(options["--max-episode-steps"], options["--observation-size"], crop, shadows, multisampling)
+    if not multisampling and shadows and reflections:
+        raise SystemExit(f"{ERROR}--no-multisampling goes with --no-shadows or --no-reflections (as "
+                         "record_metaworld_demos.py records)")
+    patch_metaworld_env(options["--max-episode-steps"], options["--observation-size"], crop, shadows, multisampling,
+                        reflections)
     from lerobot.scripts.lerobot_eval import main as lerobot_eval
 
     sys.argv = [sys.argv[0], *rest]

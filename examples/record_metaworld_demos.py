@@ -59,18 +59,51 @@ def resize(frame: np.ndarray, size: int, crop: tuple[int, int, int, int] | None 
     return (x[0].permute(1, 2, 0) * 255).round().clamp(0, 255).byte().numpy()
 
 
-def render_without_shadows(env: MetaworldEnv, multisampling: bool = True) -> None:
-    """Make ``env`` render its scene without MuJoCo's shadows and floor reflections, from its first frame on:
-    the same objects and camera at a fraction of the CPU time of a software-rendered frame (~4x less on
-    2 cores). ``multisampling=False`` also turns off the renderer's 4x anti-aliasing (another ~2x; set
-    before the renderer is made, so before the env's first frame). Recording and evaluation must then
-    both render this way."""
+def set_render(env: MetaworldEnv, shadows: bool = True, reflections: bool = True, multisampling: bool = True) -> None:
+    """Make ``env`` render its scene with or without MuJoCo's shadows, floor reflections and 4x anti-aliasing,
+    from its first frame on (multisampling is set before the renderer is made, so before the env's first
+    frame): the same objects and camera, each off costing less CPU time a software-rendered frame.
+    Recording and evaluation must then both render this way."""
     env._ensure_env()
     if not multisampling:
         env._env.model.vis.quality.offsamples = 0
     scene = env._env.mujoco_renderer._get_viewer("rgb_array").scn
-    scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-    scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+    scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(shadows)
+    scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(reflections)
+
+
+def render_without_shadows(env: MetaworldEnv, multisampling: bool = True) -> None:
+    """``set_render`` without shadows and reflections (~4x less CPU a frame on 2 cores), and without
+    anti-aliasing if ``multisampling=False`` (another ~2x)."""
+    set_render(env, shadows=False, reflections=False, multisampling=multisampling)
+
+
+def render_settings(summary: dict) -> tuple[bool, bool, bool]:
+    """(shadows, reflections, multisampling) of a recording summary (reflections went with shadows before
+    they could be set apart)."""
+    shadows = summary.get("shadows", True)
+    return shadows, summary.get("reflections", shadows), summary.get("multisampling", True)
+
+
+class ActionNoise:
+    """DART-style noise for the executed action (Laskey et al. 2017): a Gaussian of ``std`` on the three
+    position dims, drawn anew every ``hold`` steps (temporally correlated), seeded by the episode's seed.
+    The gripper command stays the expert's; the stored action is always the clean expert action."""
+
+    def __init__(self, std: float, hold: int, seed: int):
+        if std < 0 or hold < 1:
+            raise ValueError(f"action noise needs std >= 0 and hold >= 1, got {std} and {hold}")
+        self.std, self.hold, self.rng, self.step, self.value = std, hold, np.random.default_rng(seed), 0, None
+
+    def __call__(self, action: np.ndarray) -> np.ndarray:
+        if self.std == 0:
+            return action
+        if self.step % self.hold == 0:
+            self.value = self.rng.normal(0.0, self.std, 3)
+        self.step += 1
+        noisy = action.copy()
+        noisy[:3] += self.value
+        return np.clip(noisy, -1, 1).astype(np.float32)
 
 
 def episode_counts(tasks: list[str], default: int, overrides: list[str] | None = None) -> dict[str, int]:
@@ -88,19 +121,23 @@ def episode_counts(tasks: list[str], default: int, overrides: list[str] | None =
 
 def _open_copy(root: Path, source: Path, tasks: list[str], size: int, max_steps: int, seed: int,
                crop: tuple[int, int, int, int] | None, shadows: bool,
-               multisampling: bool = True) -> tuple[LeRobotDataset, dict]:
+               multisampling: bool = True, reflections: bool | None = None,
+               noise: tuple[float, int] = (0.0, 1)) -> tuple[LeRobotDataset, dict]:
     """Copy the recording ``source`` (finished, or a snapshot of an unfinished one) to ``root`` and open it
     for more episodes; returns it with ``source``'s summary."""
     summary_file = source / "recording_summary.json"
     if not summary_file.is_file():
         raise FileNotFoundError(f"{summary_file} not found: --extend needs a finished recording")
     summary = json.loads(summary_file.read_text())
+    recorded_noise = summary.get("action_noise", {"std": 0.0, "hold": 1})
     theirs = (list(summary["tasks"]), summary["size"], summary.get("crop"), summary["max_steps"], summary["seed"],
-              summary.get("shadows", True), summary.get("multisampling", True))
-    ours = (tasks[:len(summary["tasks"])], size, list(crop) if crop else None, max_steps, seed, shadows, multisampling)
+              *render_settings(summary),
+              (recorded_noise["std"], recorded_noise["hold"] if recorded_noise["std"] else 1))
+    ours = (tasks[:len(summary["tasks"])], size, list(crop) if crop else None, max_steps, seed, shadows,
+            shadows if reflections is None else reflections, multisampling, (noise[0], noise[1] if noise[0] else 1))
     if theirs != ours:
-        raise ValueError(f"{source} was recorded with (tasks, size, crop, max_steps, seed, shadows, multisampling) = "
-                         f"{theirs}, "
+        raise ValueError(f"{source} was recorded with (tasks, size, crop, max_steps, seed, shadows, reflections, "
+                         f"multisampling, action noise) = {theirs}, "
                          f"not {ours}: it cannot be extended or continued with these settings")
     shutil.copytree(source, root)
     (root / "recording_summary.json").unlink()  # written again once the recording is finished
@@ -142,7 +179,8 @@ def _take_snapshot(dataset: LeRobotDataset, root: Path, summary: dict) -> LeRobo
 
 def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: int, max_steps: int, seed: int,
            verbose: bool = True, crop: tuple[int, int, int, int] | None = None, extend: Path | None = None,
-           snapshot_every: int = 10, shadows: bool = True, multisampling: bool = True) -> dict:
+           snapshot_every: int = 10, shadows: bool = True, multisampling: bool = True,
+           reflections: bool | None = None, action_noise: float = 0.0, noise_hold: int = 4) -> dict:
     """Record ``episodes`` successful expert episodes of each task (an int, or {task: n}) into ``root``.
 
     Attempt ``a`` of the ``i``-th task uses seed ``seed + 1000 * i + a``. ``extend``: start from a copy of
@@ -152,9 +190,13 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
     Every ``snapshot_every`` kept episodes and at the end of each task, the recording so far is copied to
     ``snapshot_dir(root)``; a recording that stopped (``root`` without ``recording_summary.json``) is
     continued from its last snapshot by the same call, with the same episodes and seeds as if it had
-    not stopped. The snapshot is removed once ``root`` is finished. ``shadows=False`` renders every frame
-    with ``render_without_shadows`` (``multisampling=False`` too: also without anti-aliasing).
+    not stopped. The snapshot is removed once ``root`` is finished. ``shadows``, ``reflections`` (None: as
+    ``shadows``) and ``multisampling`` say how every frame is rendered (``set_render``). ``action_noise`` > 0
+    executes the expert's action with ``ActionNoise(action_noise, noise_hold)`` and stores the clean one, so
+    the kept (successful) episodes show the expert recovering from the drift.
     """
+    reflections = shadows if reflections is None else reflections
+    noise = (float(action_noise), int(noise_hold))
     counts = episodes if isinstance(episodes, dict) else dict.fromkeys(tasks, episodes)
     if sorted(counts) != sorted(tasks):
         raise ValueError(f"episode counts are for {sorted(counts)}, the tasks are {sorted(tasks)}")
@@ -164,7 +206,8 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
     snapshot = _last_snapshot(root)
     if snapshot is not None:  # an interrupted recording: what it wrote after its last snapshot is dropped
         shutil.rmtree(root, ignore_errors=True)
-        dataset, summary = _open_copy(root, snapshot, tasks, size, max_steps, seed, crop, shadows, multisampling)
+        dataset, summary = _open_copy(root, snapshot, tasks, size, max_steps, seed, crop, shadows, multisampling,
+                                      reflections, noise)
         summary["resumed"] = summary.get("resumed", 0) + 1
         if verbose:
             print(f"Continuing the recording from {snapshot}: "
@@ -182,10 +225,15 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
                    "max_steps": max_steps, "wall_s": 0.0}
         if not shadows:
             summary["shadows"] = False
+        if reflections != shadows:
+            summary["reflections"] = reflections
         if not multisampling:
             summary["multisampling"] = False
+        if action_noise:
+            summary["action_noise"] = {"std": noise[0], "hold": noise[1]}
     else:
-        dataset, summary = _open_copy(root, Path(extend), tasks, size, max_steps, seed, crop, shadows, multisampling)
+        dataset, summary = _open_copy(root, Path(extend), tasks, size, max_steps, seed, crop, shadows, multisampling,
+                                      reflections, noise)
         if len(summary["tasks"]) != len(tasks):
             raise ValueError(f"{extend} holds the tasks {list(summary['tasks'])}, not {tasks}: --extend needs a "
                              "finished recording of the same tasks")
@@ -215,13 +263,14 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
         lengths = [before["mean_length"]] * len(seeds)  # only their mean is kept
 
         env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
-        if not shadows:
-            render_without_shadows(env, multisampling)
+        if not (shadows and reflections and multisampling):
+            set_render(env, shadows, reflections, multisampling)
         bar = tqdm(total=counts[task], initial=len(seeds), desc=f"Recording {task}", unit="episode")
         while len(seeds) < counts[task]:
             attempt = len(seeds) + len(skipped_seeds)  # every earlier attempt was kept or skipped
             episode_seed = seed + 1000 * task_index + attempt
             observation, _ = env.reset(seed=episode_seed)
+            perturb = ActionNoise(*noise, seed=episode_seed)
             frames = []
             success = False
             for _ in range(max_steps):
@@ -233,7 +282,7 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
                     "action": action,
                     "task": env.task_description,
                 })
-                observation, _, terminated, truncated, info = env.step(action)
+                observation, _, terminated, truncated, info = env.step(perturb(action))
                 if info.get("is_success"):
                     success = True
                     break
@@ -283,14 +332,23 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-shadows", action="store_true",
                         help="render without MuJoCo's shadows and reflections (~4x cheaper; evaluate the same way)")
+    parser.add_argument("--no-reflections", action="store_true",
+                        help="keep the shadows, render without floor reflections (--no-shadows turns off both)")
     parser.add_argument("--no-multisampling", action="store_true",
-                        help="with --no-shadows: also without anti-aliasing (~2x cheaper again; evaluate the same way)")
+                        help="with --no-shadows or --no-reflections: also without anti-aliasing (~2x cheaper again; "
+                             "evaluate the same way)")
+    parser.add_argument("--action-noise", type=float, default=0.0, metavar="STD",
+                        help="execute the expert's position commands plus N(0, STD) noise, held --noise-hold steps; "
+                             "the clean action is stored (DART)")
+    parser.add_argument("--noise-hold", type=int, default=4, help="steps each noise draw is held")
     args = parser.parse_args()
-    if args.no_multisampling and not args.no_shadows:
-        parser.exit(2, f"{parser.prog}: error: --no-multisampling goes with --no-shadows\n")
+    if args.no_multisampling and not (args.no_shadows or args.no_reflections):
+        parser.exit(2, f"{parser.prog}: error: --no-multisampling goes with --no-shadows or --no-reflections\n")
     counts = episode_counts(args.tasks, args.episodes, args.task_episodes)
     record(args.root, args.tasks, counts, args.size, args.max_steps, args.seed, crop=args.crop, extend=args.extend,
-           shadows=not args.no_shadows, multisampling=not args.no_multisampling)
+           shadows=not args.no_shadows, multisampling=not args.no_multisampling,
+           reflections=not (args.no_shadows or args.no_reflections), action_noise=args.action_noise,
+           noise_hold=args.noise_hold)
 
 
 if __name__ == "__main__":

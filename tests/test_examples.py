@@ -53,7 +53,7 @@ def test_metaworld_eval_frames():
 
     sys.path.insert(0, str(EXAMPLES))
     from metaworld_eval import patch_metaworld_env, restore_metaworld_env
-    from record_metaworld_demos import render_without_shadows, resize
+    from record_metaworld_demos import render_without_shadows, resize, set_render
 
     try:
         patch_metaworld_env(max_episode_steps=7, observation_size=64)
@@ -89,6 +89,20 @@ def test_metaworld_eval_frames():
         flags[mujoco.mjtRndFlag.mjRND_SHADOW] = flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 1  # LeRobot's look
         lit = np.flip(env._env.render(), (0, 1))
         assert not np.array_equal(lit, plain_frame) and np.abs(lit.astype(int) - plain_frame).mean() < 40
+        env.close()
+        recorder_env.close()
+        # shadows only (no reflections, no multisampling): the recorder's --no-reflections --no-multisampling
+        patch_metaworld_env(reflections=False, multisampling=False)
+        env = MetaworldEnv(task="reach-v3", obs_type="pixels_agent_pos")
+        shaded, _ = env.reset(seed=3)
+        recorder_env = MetaworldEnv.__new__(MetaworldEnv)
+        MetaworldEnv._lerobot_methods[0](recorder_env, task="reach-v3", obs_type="pixels_agent_pos")
+        set_render(recorder_env, shadows=True, reflections=False, multisampling=False)
+        recorded, _ = recorder_env.reset(seed=3)
+        assert np.array_equal(shaded["pixels"], recorded["pixels"])
+        flags = env._env.mujoco_renderer._get_viewer("rgb_array").scn.flags
+        assert flags[mujoco.mjtRndFlag.mjRND_SHADOW] == 1 and flags[mujoco.mjtRndFlag.mjRND_REFLECTION] == 0
+        assert env._env.model.vis.quality.offsamples == 0
         env.close()
         recorder_env.close()
     finally:
@@ -156,6 +170,38 @@ def test_record_metaworld_extend_and_continue(tmp_path, monkeypatch):
     assert not (tmp_path / "bad").exists()
     with pytest.raises(ValueError, match="names a task that is not recorded"):
         rec.episode_counts(tasks, 1, ["push-v3=3"])
+
+
+def test_record_with_action_noise_stores_the_clean_expert_action(tmp_path, monkeypatch):
+    # DART: the executed position commands carry held Gaussian noise, the gripper and the stored action do not
+    import numpy as np
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    sys.path.insert(0, str(EXAMPLES))
+    import record_metaworld_demos as rec
+
+    noise = rec.ActionNoise(0.5, hold=3, seed=7)
+    expert = np.array([0.1, -0.2, 0.3, 1.0], dtype=np.float32)
+    executed = np.stack([noise(expert) for _ in range(6)])
+    assert (executed[:3] == executed[0]).all() and not (executed[3] == executed[0]).all()  # held 3 steps
+    assert (executed[:, 3] == 1.0).all() and np.abs(executed).max() <= 1  # gripper untouched, clipped
+    assert not (executed[:, :3] == expert[:3]).all()
+    stepped = []
+    push = np.array([0.3, 0, 0, 0], dtype=np.float32)  # a jolt back and forth that the expert corrects
+
+    def jolt(action):
+        stepped.append(action.copy())
+        return np.clip(action + push * (-1) ** len(stepped), -1, 1)
+
+    monkeypatch.setattr(rec, "ActionNoise", lambda *a, **k: jolt)
+    summary = rec.record(tmp_path / "noisy", ["reach-v3"], 1, 32, 150, 0, verbose=False, action_noise=0.2,
+                         noise_hold=2)
+    assert summary["action_noise"] == {"std": 0.2, "hold": 2}
+    stored = LeRobotDataset("local/noisy", root=tmp_path / "noisy")
+    actions = np.stack([stored[i]["action"].numpy() for i in range(len(stored))])
+    np.testing.assert_array_equal(actions, np.stack(stepped))  # what the expert asked for is what is stored
+    with pytest.raises(ValueError, match="action noise"):  # never continued or extended with other noise
+        rec.record(tmp_path / "more", ["reach-v3"], 2, 32, 150, 0, verbose=False, extend=tmp_path / "noisy")
 
 
 def test_rt1_data_contract_and_load_pretrained(tmp_path):

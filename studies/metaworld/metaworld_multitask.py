@@ -69,9 +69,11 @@ RENDERS = {  # --render: how MuJoCo draws every frame, in recording and evaluati
     "lerobot": [],  # LeRobot's MetaworldEnv as it is: shadows, reflections, 4x multisampling
     "no-shadows": ["--no-shadows"],  # without shadows and reflections (the quickstart's)
     "flat": ["--no-shadows", "--no-multisampling"],  # and without anti-aliasing
+    "shadows": ["--no-reflections", "--no-multisampling"],  # shadows only: no reflections, no anti-aliasing
 }
 RENDER_WORDS = {"lerobot": "as LeRobot's MetaworldEnv renders (shadows, reflections, 4x multisampling)",
-                "no-shadows": "without shadows or reflections", "flat": "without shadows, reflections or multisampling"}
+                "no-shadows": "without shadows or reflections", "flat": "without shadows, reflections or multisampling",
+                "shadows": "with shadows, without reflections or multisampling"}
 HELDOUT_SEED = 200_000  # the held-out demonstrations of the checks stage (--heldout-demos)
 EVAL_SEED = 10_000  # evaluation seeds start here (--eval-first-seed); demonstrations use 1000 * task index + attempt
 
@@ -300,11 +302,18 @@ def job_threads(jobs: int) -> dict | None:
     return {**os.environ, "OMP_NUM_THREADS": share, "MKL_NUM_THREADS": share, "LP_NUM_THREADS": share}
 
 
+def render_flags(render: str) -> dict[str, bool]:
+    """``record``'s render arguments for ``--render`` (``RENDERS``)."""
+    return {"shadows": render in ("lerobot", "shadows"), "reflections": render == "lerobot",
+            "multisampling": render in ("lerobot", "no-shadows")}
+
+
 def recorded_render(recording: dict) -> str:
     """The ``--render`` a recording summary was made with."""
-    if recording.get("shadows", True):
-        return "lerobot"
-    return "no-shadows" if recording.get("multisampling", True) else "flat"
+    from record_metaworld_demos import render_settings
+
+    flags = dict(zip(("shadows", "reflections", "multisampling"), render_settings(recording), strict=True))
+    return next(name for name in RENDERS if render_flags(name) == flags)
 
 
 def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int], max_steps: int, size: int,
@@ -416,7 +425,7 @@ def fit_on_heldout(args: argparse.Namespace, tasks: list[str], recording: dict) 
     root = args.out / "heldout"
     if not (root / "recording_summary.json").exists():
         record(root, tasks, args.heldout_demos, args.size, max_steps=args.record_max_steps, seed=HELDOUT_SEED,
-               crop=args.crop, shadows=args.render == "lerobot", multisampling=args.render != "flat")
+               crop=args.crop, **render_flags(args.render))
     heldout = json.loads((root / "recording_summary.json").read_text())
     if {t: v["episodes"] for t, v in heldout["tasks"].items()} != dict.fromkeys(tasks, args.heldout_demos):
         raise SystemExit(f"{ERROR}{root} holds other held-out demonstrations than --heldout-demos "
@@ -947,6 +956,9 @@ def main() -> None:
     parser.add_argument("--render", choices=list(RENDERS), default="lerobot",
                         help="how MuJoCo draws the frames of the recording and of every evaluation: LeRobot's scene, "
                              "without shadows and reflections, or also without anti-aliasing (flat)")
+    parser.add_argument("--record-noise", type=float, default=0.0, metavar="STD",
+                        help="record with DART noise on the executed position commands (the clean action is stored)")
+    parser.add_argument("--record-noise-hold", type=int, default=4, help="steps each noise draw is held")
     parser.add_argument("--crop", nargs=4, type=int, metavar=("TOP", "LEFT", "HEIGHT", "WIDTH"),
                         help="window of the 480x480 frame resized to --size, in recording and evaluation "
                              "(default: the whole frame)")
@@ -1035,14 +1047,17 @@ def main() -> None:
         if dataset.exists():  # a recording that stopped: `record` continues from its last snapshot, if any
             shutil.rmtree(dataset)
         record(dataset, tasks, counts, args.size, max_steps=args.record_max_steps, seed=0, crop=args.crop,
-               extend=args.extend_recording, shadows=args.render == "lerobot", multisampling=args.render != "flat")
+               extend=args.extend_recording, **render_flags(args.render),
+               action_noise=args.record_noise, noise_hold=args.record_noise_hold)
     recording = json.loads((dataset / "recording_summary.json").read_text())
     held = {t: v["episodes"] for t, v in recording["tasks"].items()}
-    if (list(held.items()), recording["size"], recording.get("crop"), recorded_render(recording)) != (
-            list(counts.items()), args.size, args.crop, args.render):
+    noise = recording.get("action_noise", {}).get("std", 0.0)
+    if (list(held.items()), recording["size"], recording.get("crop"), recorded_render(recording), noise) != (
+            list(counts.items()), args.size, args.crop, args.render, args.record_noise):
         raise SystemExit(f"{ERROR}{dataset} holds {held} demonstrations at {recording['size']} px, crop "
-                         f"{recording.get('crop')}, render {recorded_render(recording)}, not {counts} at {args.size} "
-                         f"px, crop {args.crop}, render {args.render}: choose another --out")
+                         f"{recording.get('crop')}, render {recorded_render(recording)}, action noise {noise}, not "
+                         f"{counts} at {args.size} px, crop {args.crop}, render {args.render}, action noise "
+                         f"{args.record_noise}: choose another --out")
     check_unseen(recording, range(args.eval_first_seed, args.eval_first_seed + args.eval_episodes))
     results = {"tasks": tasks, "instructions": {t: TASK_DESCRIPTIONS[t] for t in tasks}, "steps": args.steps,
                "batch_size": args.batch_size, "seed": args.seed, "size": args.size, "crop": args.crop,
@@ -1169,7 +1184,7 @@ def scaling(args: argparse.Namespace, results: dict) -> None:
         if scaling_data.exists():
             shutil.rmtree(scaling_data)
         record(scaling_data, [task], max(args.scaling_demos), args.size, max_steps=args.record_max_steps, seed=0,
-               crop=args.crop, shadows=args.render == "lerobot", multisampling=args.render != "flat")
+               crop=args.crop, **render_flags(args.render))
     recording = json.loads((scaling_data / "recording_summary.json").read_text())
     if (recording["size"], recording.get("crop")) != (args.size, args.crop):
         raise SystemExit(f"{ERROR}{scaling_data} holds {recording['size']} px demonstrations, crop "

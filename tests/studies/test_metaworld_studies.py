@@ -564,3 +564,10 @@ def test_pretrain_then_fine_tune_against_scratch(tmp_path, monkeypatch, capsys):
     assert train_config["policy"]["pretrained_path"].endswith("pretrain/checkpoints/000002/pretrained_model")
     assert train_config["dataset"]["episodes"] == [2]
     assert "| push-v3 |" in (tmp_path / "res/results.md").read_text()
+
+
+def test_time_renders_prints_each_renders_cost():
+    timed = json.loads(run("time_renders.py", "--tasks", "reach-v3", "--frames=2").splitlines()[-1])
+    assert set(timed["ms_per_frame"]["reach-v3"]) == {"lerobot", "no-shadows", "flat", "shadows"}
+    assert all(ms > 0 for ms in timed["ms_per_frame"]["reach-v3"].values())
+    assert timed["relative_to_flat"]["flat"] == 1.0 and timed["frames"] == 2
