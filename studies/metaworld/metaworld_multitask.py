@@ -115,8 +115,10 @@ POLICIES = {
 
 
 def rt1_amp(args: argparse.Namespace) -> tuple[str, ...]:
-    """``lerobot-train`` arguments for ``--rt1-amp``: the config's ``use_amp``, or bf16 autocast on / off."""
-    return () if args.rt1_amp == "config" else (f"--policy.use_amp={str(args.rt1_amp == 'on').lower()}",)
+    """``lerobot-train`` arguments of RT-1 beyond its config: ``--rt1-amp`` (the config's ``use_amp``, or bf16
+    autocast on / off) and each ``--rt1-arg`` as given."""
+    amp = () if args.rt1_amp == "config" else (f"--policy.use_amp={str(args.rt1_amp == 'on').lower()}",)
+    return (*amp, *(args.rt1_args or ()))
 
 
 def trained_use_amp(checkpoint: Path) -> bool:
@@ -922,7 +924,7 @@ def study_identity(results: dict) -> dict:
     protocol and each task's recording seeds."""
     seeds = {t: v.get("seeds") for t, v in results.get("recording", {}).get("tasks", {}).items()}
     return {**{k: results.get(k) for k in ("tasks", "steps", "batch_size", "seed", "size", "crop", "eval")},
-            "recording seeds": seeds}
+            "recording seeds": seeds, "rt1_args": results.get("rt1_args") or []}
 
 
 def keep_reported(results: dict, previous: dict) -> None:
@@ -970,6 +972,9 @@ def main() -> None:
     parser.add_argument("--rt1-amp", choices=["config", "on", "off"], default="config",
                         help="RT-1's bf16 autocast: as --config says, or on / off (off is faster on CPUs without "
                              "native bfloat16); a finished run is reused whatever it used, and reported with it")
+    parser.add_argument("--rt1-arg", dest="rt1_args", action="append", metavar="--policy.FIELD=VALUE",
+                        help="one more lerobot-train argument for RT-1, repeatable (an arm's change to the config: "
+                             "--rt1-arg=--policy.n_obs_steps=4 --rt1-arg=--policy.history_stride=2)")
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--eval-max-steps", type=int, default=250, help="step cap of every evaluation episode")
     parser.add_argument("--eval-first-seed", type=int, default=EVAL_SEED,
@@ -1061,6 +1066,7 @@ def main() -> None:
     check_unseen(recording, range(args.eval_first_seed, args.eval_first_seed + args.eval_episodes))
     results = {"tasks": tasks, "instructions": {t: TASK_DESCRIPTIONS[t] for t in tasks}, "steps": args.steps,
                "batch_size": args.batch_size, "seed": args.seed, "size": args.size, "crop": args.crop,
+               "rt1_args": list(args.rt1_args or []),
                "eval": {"episodes": args.eval_episodes, "max_steps": args.eval_max_steps,
                         "first_seed": args.eval_first_seed},
                "recording": recording, "demonstration_grasps": demonstration_grasps(dataset, recording),

@@ -571,3 +571,14 @@ def test_time_renders_prints_each_renders_cost():
     assert set(timed["ms_per_frame"]["reach-v3"]) == {"lerobot", "no-shadows", "flat", "shadows"}
     assert all(ms > 0 for ms in timed["ms_per_frame"]["reach-v3"].values())
     assert timed["relative_to_flat"]["flat"] == 1.0 and timed["frames"] == 2
+
+
+def test_an_arms_config_changes_reach_rt1s_training_and_the_identity(monkeypatch):
+    import argparse
+
+    from metaworld_multitask import rt1_amp, study_identity
+
+    args = argparse.Namespace(rt1_amp="off", rt1_args=["--policy.n_obs_steps=4", "--policy.use_state=true"])
+    assert rt1_amp(args) == ("--policy.use_amp=false", "--policy.n_obs_steps=4", "--policy.use_state=true")
+    assert study_identity({"rt1_args": ["--policy.use_state=true"]}) != study_identity({})
+    assert study_identity({"rt1_args": []}) == study_identity({})  # results written before arms existed
