@@ -1,4 +1,5 @@
-"""Checkpoints saved by lerobot_policy_rt1 0.1: read as they are, or upgraded in place to 0.2's files.
+"""Checkpoints saved by earlier lerobot_policy_rt1 versions: read as they are, or upgraded in place to today's
+files.
 
     python -m lerobot_rt1.legacy outputs/rt1/checkpoints/last/pretrained_model
 
@@ -9,8 +10,11 @@ directly, so for ``lerobot-eval --policy.path``, ``make_pre_post_processors(...,
 - ``config.json`` and the ``policy`` of ``train_config.json``: fields renamed or dropped
   (``upgrade_saved_fields``);
 - ``policy_preprocessor.json``: the observation check (cameras, state size) and frame formatting (uint8,
-  channel-last) steps that earlier versions lacked, so the checkpoint takes every input a new one does and
-  refuses what a new one refuses.
+  channel-last) steps that 0.1 lacked, so the checkpoint takes every input a new one does and refuses what a
+  new one refuses;
+- ``policy_preprocessor.json`` / ``policy_postprocessor.json`` of a policy with discrete action dims: the
+  ``rt1_action_classes`` steps that carry the class indices past LeRobot's normalizer (0.1 and 0.2 kept
+  them apart only by identity statistics, which ``lerobot-train`` replaces when it fine-tunes).
 
 A folder that is already current is left untouched. Weights and normalization statistics never change.
 """
@@ -29,6 +33,7 @@ from huggingface_hub.constants import CONFIG_NAME
 logger = logging.getLogger(__name__)
 
 PREPROCESSOR = "policy_preprocessor.json"
+POSTPROCESSOR = "policy_postprocessor.json"
 
 RENAMED_FIELDS = {"use_compile": "compile_model", "action_names": "action_feature_names"}
 """0.1's field name -> 0.2's."""
@@ -81,7 +86,7 @@ def upgraded_config_folder(pretrained_name_or_path: str | Path) -> Iterator[str 
 def warn_if_legacy(checkpoint: str | Path) -> None:
     """A warning for a 0.1 checkpoint folder, whose files LeRobot's own loaders would read as 0.1 wrote them."""
     if Path(checkpoint).is_dir() and needs_upgrade(Path(checkpoint)):
-        logger.warning("RT-1: %s was saved by lerobot_policy_rt1 0.1; RT1Policy loads it, but for its "
+        logger.warning("RT-1: %s was saved by an earlier lerobot_policy_rt1; RT1Policy loads it, but for its "
                        "preprocessor and LeRobot's command lines run `python -m lerobot_rt1.legacy %s` once.",
                        checkpoint, checkpoint)
 
@@ -94,6 +99,11 @@ def _preprocessor_steps(steps: list[dict], config: dict) -> list[dict]:
     cameras = [k for k, v in features.items() if v.get("type") == "VISUAL"]
     state = features.get("observation.state")
     steps = list(steps)
+    dims = list(config.get("discrete_action_dims") or [])
+    if dims and "rt1_action_classes" not in names and "normalizer_processor" in names:
+        keep = {"registry_name": "rt1_action_classes", "config": {"discrete_action_dims": dims, "restore": False}}
+        steps.insert(names.index("normalizer_processor"), keep)
+        names = [step["registry_name"] for step in steps]
     if "rt1_image_format" not in names:
         at = names.index("normalizer_processor") + 1 if "normalizer_processor" in names else len(steps)
         steps.insert(at, {"registry_name": "rt1_image_format", "config": {"cameras": cameras}})
@@ -104,6 +114,17 @@ def _preprocessor_steps(steps: list[dict], config: dict) -> list[dict]:
     return steps
 
 
+def _postprocessor_steps(steps: list[dict], config: dict) -> list[dict]:
+    """The saved postprocessor ``steps`` with the discrete classes written back after the unnormalizer."""
+    names = [step.get("registry_name") for step in steps]
+    dims = list(config.get("discrete_action_dims") or [])
+    steps = list(steps)
+    if dims and "rt1_action_classes" not in names and "unnormalizer_processor" in names:
+        restore = {"registry_name": "rt1_action_classes", "config": {"discrete_action_dims": dims, "restore": True}}
+        steps.insert(names.index("unnormalizer_processor") + 1, restore)
+    return steps
+
+
 def needs_upgrade(folder: Path) -> bool:
     """Whether ``upgrade`` would rewrite anything in ``folder``."""
     config = json.loads((folder / "config.json").read_text()) if (folder / "config.json").is_file() else {}
@@ -111,9 +132,13 @@ def needs_upgrade(folder: Path) -> bool:
         return False
     if upgrade_saved_fields(config) != config:
         return True
-    pre_file = folder / PREPROCESSOR
-    return pre_file.is_file() and _preprocessor_steps(json.loads(pre_file.read_text())["steps"], config) != (
-        json.loads(pre_file.read_text())["steps"])
+    for name, rewrite in ((PREPROCESSOR, _preprocessor_steps), (POSTPROCESSOR, _postprocessor_steps)):
+        file = folder / name
+        if file.is_file():
+            steps = json.loads(file.read_text())["steps"]
+            if rewrite(steps, config) != steps:
+                return True
+    return False
 
 
 def upgrade(folder: Path) -> list[str]:
@@ -138,10 +163,11 @@ def upgrade(folder: Path) -> list[str]:
         train = json.loads(train_file.read_text())
         if isinstance(train.get("policy"), dict):
             rewrite(train_file, train, {**train, "policy": upgrade_saved_fields(train["policy"])})
-    pre_file = folder / PREPROCESSOR
-    if pre_file.is_file():
-        pre = json.loads(pre_file.read_text())
-        rewrite(pre_file, pre, {**pre, "steps": _preprocessor_steps(pre["steps"], config)})
+    for name, steps_of in ((PREPROCESSOR, _preprocessor_steps), (POSTPROCESSOR, _postprocessor_steps)):
+        file = folder / name
+        if file.is_file():
+            saved = json.loads(file.read_text())
+            rewrite(file, saved, {**saved, "steps": steps_of(saved["steps"], config)})
     return changed
 
 

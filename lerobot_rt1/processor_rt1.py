@@ -281,8 +281,7 @@ class RT1ActionTokenizerStep(_TokenizerConfig, ProcessorStep):
                     f"`{ACTION}` has discrete dims {self.discrete_action_dims} but this preprocessor kept no class "
                     f"indices (`{ACTION_CLASSES}`): it lacks the `rt1_action_classes` step before "
                     "`normalizer_processor` (saved by lerobot_policy_rt1 0.2 or earlier), so the classes would be "
-                    "normalized. Rebuild it: make_rt1_pre_post_processors(policy.config, dataset_stats), then "
-                    "save_pretrained.")
+                    "normalized. Upgrade the checkpoint once: `python -m lerobot_rt1.legacy <pretrained_model>`.")
             action = action.clone()
             action[..., self.discrete_action_dims] = classes.to(action)
         tokenizer = self._tokenizer(action.shape[-1])

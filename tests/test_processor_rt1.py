@@ -131,3 +131,42 @@ def test_in_process_reload_roundtrip(tmp_path):
         to_transition=policy_action_to_transition, to_output=transition_to_policy_action)
     tokens = torch.randint(0, 256, (5, 3))
     assert torch.equal(post(tokens), post2(tokens))
+
+
+def test_discrete_classes_survive_statistics_lerobot_train_passes(tmp_path):
+    # lerobot-train --policy.path hands the saved normalizer the dataset's statistics for every feature: a
+    # class index must still reach the tokenizer as it is, and come back out of the postprocessor as it is;
+    # a preprocessor saved before the classes step existed is upgraded by `python -m lerobot_rt1.legacy`
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_rt1.legacy import needs_upgrade, upgrade
+    from lerobot_rt1.modeling_rt1 import RT1Policy
+
+    config = tiny_config(action_dim=3, discrete_action_dims=[2], discrete_action_classes=[3])
+    stats = {"action": {"min": torch.tensor([-1.0, -1.0, 0.0]), "max": torch.tensor([1.0, 1.0, 2.0])}}
+    policy = RT1Policy(config)
+    pre, post = make_rt1_pre_post_processors(config, dataset_stats=stats)
+    for saved in (policy, pre, post):
+        saved.save_pretrained(tmp_path)
+    other = {"action": {"min": torch.tensor([-2.0, -2.0, -5.0]), "max": torch.tensor([2.0, 2.0, 5.0])}}
+    overrides = dict(preprocessor_overrides={"normalizer_processor": {"stats": other}},
+                     postprocessor_overrides={"unnormalizer_processor": {"stats": other}})
+    pre, post = make_pre_post_processors(config, pretrained_path=str(tmp_path), **overrides)
+    action = torch.tensor([[0.5, -0.5, 2.0], [0.0, 0.25, 0.0]])
+    batch = pre({"observation.images.cam": torch.rand(2, 3, 48, 64), "action": action, "task": ["a", "b"]})
+    assert batch["action.tokens"][:, 2].tolist() == [2, 0]
+    assert post(batch["action.tokens"])[:, 2].tolist() == [2.0, 0.0]
+    # the files of an earlier version: no classes steps; the upgrade puts them back
+    for name in ("policy_preprocessor.json", "policy_postprocessor.json"):
+        saved = json.loads((tmp_path / name).read_text())
+        saved["steps"] = [s for s in saved["steps"] if s.get("registry_name") != "rt1_action_classes"]
+        (tmp_path / name).write_text(json.dumps(saved))
+    old, _ = make_pre_post_processors(config, pretrained_path=str(tmp_path), **overrides)
+    with pytest.raises(ValueError, match="python -m lerobot_rt1.legacy"):
+        old({"observation.images.cam": torch.rand(2, 3, 48, 64), "action": action, "task": ["a", "b"]})
+    assert needs_upgrade(tmp_path)
+    assert upgrade(tmp_path) == ["policy_preprocessor.json", "policy_postprocessor.json"]
+    pre, post = make_pre_post_processors(config, pretrained_path=str(tmp_path), **overrides)
+    batch = pre({"observation.images.cam": torch.rand(2, 3, 48, 64), "action": action, "task": ["a", "b"]})
+    assert batch["action.tokens"][:, 2].tolist() == [2, 0] and post(batch["action.tokens"])[:, 2].tolist() == [2, 0]
+    assert not needs_upgrade(tmp_path)
