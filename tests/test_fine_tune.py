@@ -169,8 +169,19 @@ def test_fine_tune_onto_a_robot_with_other_joints_and_cameras(converted, tmp_pat
     checkpoint = tmp_path / "run/checkpoints/000001/pretrained_model"
     lerobot_cli("lerobot-train", f"--config_path={checkpoint / 'train_config.json'}", "--resume=true", "--steps=2",
                 "--save_freq=1")
-    reloaded = RT1Policy.from_pretrained(tmp_path / "run/checkpoints/000002/pretrained_model")
+    final = tmp_path / "run/checkpoints/000002/pretrained_model"
+    reloaded = RT1Policy.from_pretrained(final)
     assert reloaded.config.use_state and reloaded.config.base_checkpoint == str(converted)
+    # it acts as any RT-1 does, through its own processors (what lerobot-eval and lerobot-rollout load)
+    from lerobot.policies.factory import make_pre_post_processors
+
+    pre, post = make_pre_post_processors(reloaded.config, pretrained_path=str(final))
+    observation = {"observation.images.front": torch.randint(0, 255, (1, 3, 48, 60), dtype=torch.uint8),
+                   "observation.images.wrist": torch.randint(0, 255, (1, 3, 48, 60), dtype=torch.uint8),
+                   "observation.state": torch.randn(1, 6), "task": ["pick up the cube"]}
+    reloaded.reset()
+    action = post(reloaded.select_action(pre(observation)))
+    assert action.shape == (1, 6) and torch.isfinite(action).all()
     from lerobot_rt1.model_card import rt1_section
 
     card = rt1_section(reloaded.config)
