@@ -144,7 +144,8 @@ class RT1Config(PreTrainedConfig):
     dataset with other cameras, action size or action names, ``lerobot_rt1.fine_tune``):
         action_name_map: ``{dataset action name: checkpoint action name}``, the dataset dims whose action
             token slots keep their pretrained meaning (e.g. the fractal copy's ``x`` onto Google's
-            ``world_vector.0``); the other dims' slots start fresh. Empty: every slot starts fresh.
+            ``world_vector.0``); a dim named as one of the checkpoint's maps onto it by itself; the other dims'
+            slots start fresh.
         base_checkpoint / base_kept / base_fresh: written when a policy is made that way: the checkpoint its
             weights came from, what carried over and what was initialised fresh (the model card says it).
 

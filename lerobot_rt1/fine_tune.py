@@ -7,7 +7,7 @@ from every pretrained tensor that still means the same thing:
 - kept: the FiLM-EfficientNet, TokenLearner, the transformer's input projection, layers and output head
   (none of them depends on the layout), the position rows of the image tokens of every camera the
   checkpoint also had (same name first, then in order), of the state token, and of the action slots of the
-  dims ``RT1Config.action_name_map`` maps onto the checkpoint's action names;
+  dims that ``RT1Config.action_name_map`` maps onto the checkpoint's action names or that have one of them;
 - fresh (the new policy's own initialisation): the position rows of new cameras and of unmapped action
   dims, the state projection of a state the checkpoint did not take.
 
@@ -63,11 +63,15 @@ def layout_changes(saved: RT1Config, features: dict[str, PolicyFeature], names: 
 
 
 def _mapped_dims(config: RT1Config, saved: RT1Config, names: list[str] | None) -> dict[int, int]:
-    """``{dataset action dim: checkpoint action dim}`` from ``config.action_name_map``, checked."""
+    """``{dataset action dim: checkpoint action dim}``: ``config.action_name_map`` (checked), and every other
+    dataset action named as one of the checkpoint's (the same name, the same meaning)."""
+    theirs = list(saved.action_feature_names or [])
     mapping = dict(config.action_name_map or {})
+    for name in names or []:
+        if name in theirs and name not in mapping and name not in mapping.values():
+            mapping[name] = name
     if not mapping:
         return {}
-    theirs = list(saved.action_feature_names or [])
     if not names:
         raise ValueError("`action_name_map` maps dataset action names, but the dataset's `action` has no names.")
     if not theirs:

@@ -216,3 +216,30 @@ def test_action_name_map_keeps_the_mapped_slots(converted, tmp_path):
         old = saved.tokens_per_frame + theirs.index(FRACTAL_MAP[name])
         torch.testing.assert_close(after[step_new + config.tokens_per_frame + s], before[step_old + old])
     assert "x (as world_vector.0)" in " ".join(config.base_kept)
+
+
+def test_actions_named_as_the_checkpoints_keep_their_slots_without_a_map(converted, tmp_path):
+    # the checkpoint's own camera and 11 actions, plus a state: a new layout whose actions all carry over
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    data = tmp_path / "with_state"
+    features = {CAMERA: _image(), "observation.state": {"dtype": "float32", "shape": (3,), "names": None},
+                "action": {"dtype": "float32", "shape": (11,), "names": ACTION_NAMES}}
+
+    def frame(rng, episode, i):
+        action = rng.uniform(-0.5, 0.5, 11).astype(np.float32)
+        action[TERMINATE] = i % 3
+        return {CAMERA: rng.integers(0, 255, (48, 60, 3), dtype=np.uint8), "action": action,
+                "observation.state": rng.normal(0, 1, 3).astype(np.float32), "task": "open the drawer"}
+
+    _dataset(data, features, frame, fps=3, episodes=1, length=4)
+    config = PreTrainedConfig.from_pretrained(converted)
+    config.pretrained_path = converted
+    saved = RT1Config.from_pretrained(converted)
+    policy = make_policy(config, ds_meta=LeRobotDatasetMetadata(f"local/{data.name}", root=data))
+    assert config.discrete_action_dims == saved.discrete_action_dims  # terminate stays a class
+    assert config.action_token_order == saved.action_token_order
+    before = load_file(converted / "model.safetensors")[POSITION]
+    assert torch.equal(policy.state_dict()[POSITION], before)  # every position row carries over
