@@ -95,7 +95,9 @@ def test_hold_runs_the_model_every_stride_ticks_and_repeats_its_action():
             assert torch.equal(actions[tick], policy.predict_action_chunk(window)[:, 0])
     with torch.no_grad():
         reference = policy.model.encode_frames([spaced_window(frames, 12, stride, length)], instruction)
-    torch.testing.assert_close(policy.history.tokens, reference, rtol=1e-4, atol=1e-4)
+    # (one frame at a time against a window in one batch: the kernels round differently, by ~1e-4 here;
+    # a wrong frame in the history is off by far more)
+    torch.testing.assert_close(policy.history.tokens, reference, rtol=1e-3, atol=1e-4)
     policy.reset()  # a new episode acts at its first tick
     policy.select_action({CAM: frames[1], OBS_INSTRUCTION: instruction})
     acting = len(range(0, ticks, stride))
