@@ -548,10 +548,19 @@ def test_pretrain_then_fine_tune_against_scratch(tmp_path, monkeypatch, capsys):
             "--held-out", "push-v3", "--demos=1", "--pretrain-steps=2", "--finetune-steps=2", "--batch-size=2",
             "--size=64", "--eval-episodes=1", "--eval-max-steps=3",
             f"--config={STUDY.parents[1] / 'configs/quickstart.json'}"]
-    from pretrain_finetune import main
+    import pretrain_finetune
 
+    evaluated = []  # the evaluation itself is metaworld_multitask.evaluate, run by the MT10 smoke test
+
+    def evaluate(checkpoint, task, out, episodes, max_steps, size, setting, render, first_seed):
+        evaluated.append((checkpoint, task, render))
+        return {"successes": [True], "episodes": episodes, "seeds": list(range(first_seed, first_seed + episodes))}
+
+    monkeypatch.setattr(pretrain_finetune, "evaluate", evaluate)
     monkeypatch.setattr(sys, "argv", ["pretrain_finetune.py", *args])
-    main()
+    pretrain_finetune.main()
+    assert [(c.parents[2].name, t, r) for c, t, r in evaluated] == [("pretrained", "push-v3", "flat"),
+                                                                   ("scratch", "push-v3", "flat")]
     results = json.loads((tmp_path / "res/results.json").read_text())
     assert results["pretrain"]["tasks"] == 1 and results["pretrain"]["episodes"] == 2
     assert results["pretrain"]["steps_done"] == 2
@@ -566,8 +575,13 @@ def test_pretrain_then_fine_tune_against_scratch(tmp_path, monkeypatch, capsys):
     assert "| push-v3 |" in (tmp_path / "res/results.md").read_text()
 
 
-def test_time_renders_prints_each_renders_cost():
-    timed = json.loads(run("time_renders.py", "--tasks", "reach-v3", "--frames=2").splitlines()[-1])
+def test_time_renders_prints_each_renders_cost(monkeypatch, capsys):
+    import time_renders
+
+    monkeypatch.setattr(sys, "argv", ["time_renders.py", "--tasks", "reach-v3", "--frames=2"])
+    capsys.readouterr()
+    time_renders.main()
+    timed = json.loads(capsys.readouterr().out.splitlines()[-1])
     assert set(timed["ms_per_frame"]["reach-v3"]) == {"lerobot", "no-shadows", "flat", "shadows"}
     assert all(ms > 0 for ms in timed["ms_per_frame"]["reach-v3"].values())
     assert timed["relative_to_flat"]["flat"] == 1.0 and timed["frames"] == 2
