@@ -596,3 +596,14 @@ def test_an_arms_config_changes_reach_rt1s_training_and_the_identity(monkeypatch
     assert rt1_amp(args) == ("--policy.use_amp=false", "--policy.n_obs_steps=4", "--policy.use_state=true")
     assert study_identity({"rt1_args": ["--policy.use_state=true"]}) != study_identity({})
     assert study_identity({"rt1_args": []}) == study_identity({})  # results written before arms existed
+
+
+def test_expert_success_counts_the_scripted_experts_solved_seeds(monkeypatch, capsys):
+    import expert_success
+
+    monkeypatch.setattr(sys, "argv", ["expert_success.py", "--task", "reach-v3", "--seeds=2", "--max-steps=150"])
+    capsys.readouterr()
+    expert_success.main()
+    result = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert result["task"] == "reach-v3" and result["seeds"] == 2 and result["mujoco"].startswith("3.")
+    assert result["expert_successes"] + len(result["failed_seeds"]) == 2 and result["expert_successes"] >= 1
