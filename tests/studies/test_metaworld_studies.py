@@ -607,3 +607,36 @@ def test_expert_success_counts_the_scripted_experts_solved_seeds(monkeypatch, ca
     result = json.loads(capsys.readouterr().out.splitlines()[-1])
     assert result["task"] == "reach-v3" and result["seeds"] == 2 and result["mujoco"].startswith("3.")
     assert result["expert_successes"] + len(result["failed_seeds"]) == 2 and result["expert_successes"] >= 1
+
+
+def test_workspace_crop_projects_where_the_frame_shows_a_point(monkeypatch, capsys):
+    # the goal dot of reach, rendered without shadows (so only the dot changes when it is hidden), sits
+    # where workspace_crop's projection puts it in LeRobot's (flipped) frame
+    import mujoco
+    import numpy as np
+    from lerobot.envs.metaworld import MetaworldEnv
+    from metaworld_goal_view import camera
+    from record_metaworld_demos import render_without_shadows
+    from workspace_crop import main, pixel
+
+    env = MetaworldEnv(task="reach-v3", obs_type="pixels_agent_pos")
+    render_without_shadows(env)
+    env.reset(seed=100_000)
+    mw = env._env.unwrapped
+    site = mw.model.site("goal").id
+    mujoco.mj_forward(mw.model, mw.data)
+    shown = np.flip(mw.render(), (0, 1)).astype(int)
+    mw.model.site_rgba[site][3] = 0
+    hidden = np.flip(mw.render(), (0, 1)).astype(int)
+    env.close()
+    rows, cols = np.nonzero(np.abs(shown - hidden).sum(-1) > 30)
+    row, col = pixel(mw._target_pos, camera(mw, env.camera_name))
+    assert abs(rows.mean() - row) < 2 and abs(cols.mean() - col) < 2
+    monkeypatch.setattr(sys, "argv", ["workspace_crop.py", "--tasks", "reach-v3", "--seeds=1", "--max-steps=60"])
+    capsys.readouterr()
+    main()
+    result = json.loads(capsys.readouterr().out.splitlines()[-1])
+    top, left, size, _ = result["crop"]
+    box = result["boxes"]["reach-v3"]
+    assert top <= box[0] and left <= box[1] and box[2] <= top + size and box[3] <= left + size
+    assert result["outside"] == [] and result["pixels_gained"] > 1
