@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(1, str(Path(__file__).resolve().parents[2] / "examples"))
 from metaworld_goal_view import camera, project  # noqa: E402
 
 FRAME = 480  # LeRobot's MetaworldEnv frame
@@ -37,8 +38,10 @@ def pixel(point: np.ndarray, pose: tuple) -> tuple[float, float]:
 def task_points(task: str, seeds: list[int], max_steps: int) -> np.ndarray:
     """(N, 2) pixels (row, column): the hand's path under the expert, the objects at start and end, the goal."""
     from lerobot.envs.metaworld import MetaworldEnv
+    from record_metaworld_demos import set_render
 
     env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
+    set_render(env, shadows=False, reflections=False, multisampling=False)  # the geometry, at the cheapest frames
     points = []
     for seed in seeds:
         env.reset(seed=seed)

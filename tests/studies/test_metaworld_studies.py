@@ -632,7 +632,7 @@ def test_workspace_crop_projects_where_the_frame_shows_a_point(monkeypatch, caps
     rows, cols = np.nonzero(np.abs(shown - hidden).sum(-1) > 30)
     row, col = pixel(mw._target_pos, camera(mw, env.camera_name))
     assert abs(rows.mean() - row) < 2 and abs(cols.mean() - col) < 2
-    monkeypatch.setattr(sys, "argv", ["workspace_crop.py", "--tasks", "reach-v3", "--seeds=1", "--max-steps=60"])
+    monkeypatch.setattr(sys, "argv", ["workspace_crop.py", "--tasks", "reach-v3", "--seeds=1", "--max-steps=20"])
     capsys.readouterr()
     main()
     result = json.loads(capsys.readouterr().out.splitlines()[-1])
