@@ -38,3 +38,20 @@ def lerobot_policy_server(tmp_path, monkeypatch):
     from lerobot.async_inference import policy_server
 
     return policy_server
+
+
+@pytest.fixture(scope="module")
+def converted(tmp_path_factory) -> Path:
+    """The parity harness's rt1main weights (``tests/parity/``) as a TensorFlow checkpoint bundle, converted by
+    the command line (``python -m lerobot_rt1.google.convert``)."""
+    sys.path.insert(0, str(Path(__file__).parent / "tools"))
+    from test_parity_fixture import official_weights
+    from tf_bundle_writer import write_bundle
+
+    from lerobot_rt1.google.convert import main
+
+    weights, _ = official_weights()
+    root = tmp_path_factory.mktemp("official")
+    write_bundle(root / "rt1main" / "ckpt-0", weights)
+    main([str(root / "rt1main"), str(root / "converted")])
+    return root / "converted"

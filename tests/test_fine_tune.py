@@ -4,7 +4,6 @@ and onto a robot's layout (6 joints, two cameras, a state, ``task`` strings, 30 
 depends on the layout starts fresh. The checkpoint is the parity harness's, converted by the command line."""
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,12 +15,8 @@ from scheduling import preserve_scheduling
 
 from lerobot_rt1 import RT1Config
 from lerobot_rt1.fine_tune import POSITION, position_rows
-from lerobot_rt1.google.convert import ACTION_NAMES, CAMERA, INSTRUCTION, main
+from lerobot_rt1.google.convert import ACTION_NAMES, CAMERA, INSTRUCTION
 from lerobot_rt1.modeling_rt1 import RT1Policy
-
-sys.path[:0] = [str(Path(__file__).parent / "tools")]
-from test_parity_fixture import official_weights  # noqa: E402
-from tf_bundle_writer import write_bundle  # noqa: E402
 
 pytestmark = [pytest.mark.filterwarnings("ignore::UserWarning"), pytest.mark.slow]
 
@@ -31,16 +26,6 @@ FRACTAL = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
 FRACTAL_MAP = {"x": "world_vector.0", "y": "world_vector.1", "z": "world_vector.2", "roll": "rotation_delta.0",
                "pitch": "rotation_delta.1", "yaw": "rotation_delta.2", "gripper": "gripper_closedness_action"}
 SMALL = ["--policy.image_size=[64,64]", "--policy.device=cpu", "--policy.push_to_hub=false"]
-
-
-@pytest.fixture(scope="module")
-def converted(tmp_path_factory) -> Path:
-    """The parity harness's rt1main weights as a TensorFlow checkpoint, converted by the command line."""
-    weights, _ = official_weights()
-    root = tmp_path_factory.mktemp("official")
-    write_bundle(root / "rt1main" / "ckpt-0", weights)
-    main([str(root / "rt1main"), str(root / "converted")])
-    return root / "converted"
 
 
 def _dataset(root: Path, features: dict, frame, fps: int, episodes: int = 2, length: int = 8):

@@ -27,16 +27,6 @@ pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 
 @pytest.fixture(scope="module")
-def converted(tmp_path_factory) -> Path:
-    """The harness's weights as a checkpoint bundle, converted by the command line."""
-    weights, _ = official_weights()
-    root = tmp_path_factory.mktemp("official")
-    write_bundle(root / "rt1main" / "ckpt-0", weights)
-    main([str(root / "rt1main"), str(root / "converted")])
-    return root / "converted"
-
-
-@pytest.fixture(scope="module")
 def official():
     rollout = json.loads((PARITY / "official_rollout.json").read_text())
     return rollout, np.load(PARITY / "official_rollout.npz")["logits"]
