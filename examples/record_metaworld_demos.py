@@ -42,6 +42,7 @@ warnings.filterwarnings("ignore", message="Cannot enable progress bars")  # (tha
 warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high")
 
 FPS = 80  # LeRobot's MetaworldEnv config
+SEEDS_PER_TASK = 1000  # attempt a of the i-th task uses seed + 1000 * i + a
 
 
 def resize(frame: np.ndarray, size: int, crop: tuple[int, int, int, int] | None = None) -> np.ndarray:
@@ -180,7 +181,8 @@ def _take_snapshot(dataset: LeRobotDataset, root: Path, summary: dict) -> LeRobo
 def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: int, max_steps: int, seed: int,
            verbose: bool = True, crop: tuple[int, int, int, int] | None = None, extend: Path | None = None,
            snapshot_every: int = 10, shadows: bool = True, multisampling: bool = True,
-           reflections: bool | None = None, action_noise: float = 0.0, noise_hold: int = 4) -> dict:
+           reflections: bool | None = None, action_noise: float = 0.0, noise_hold: int = 4,
+           max_failures: int | None = None) -> dict:
     """Record ``episodes`` successful expert episodes of each task (an int, or {task: n}) into ``root``.
 
     Attempt ``a`` of the ``i``-th task uses seed ``seed + 1000 * i + a``. ``extend``: start from a copy of
@@ -194,6 +196,10 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
     ``shadows``) and ``multisampling`` say how every frame is rendered (``set_render``). ``action_noise`` > 0
     executes the expert's action with ``ActionNoise(action_noise, noise_hold)`` and stores the clean one, so
     the kept (successful) episodes show the expert recovering from the drift.
+
+    A task whose expert fails more than ``max_failures`` attempts (None: three times the episodes asked for,
+    within the task's 1000 seeds) stops the recording with an error naming the task, as an expert that cannot
+    solve it (too much noise, too few steps) would otherwise be tried for ever.
     """
     reflections = shadows if reflections is None else reflections
     noise = (float(action_noise), int(noise_hold))
@@ -202,6 +208,12 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
         raise ValueError(f"episode counts are for {sorted(counts)}, the tasks are {sorted(tasks)}")
     if snapshot_every < 1:
         raise ValueError(f"snapshot_every must be >= 1, not {snapshot_every}")
+    failure_caps = {task: min(3 * n, SEEDS_PER_TASK - n) if max_failures is None else max_failures
+                    for task, n in counts.items()}
+    for task, n in counts.items():
+        if n > SEEDS_PER_TASK or n + failure_caps[task] > SEEDS_PER_TASK:
+            raise ValueError(f"{task}: {n} episodes and up to {failure_caps[task]} failed attempts exceed the "
+                             f"{SEEDS_PER_TASK} seeds a task has (seed + {SEEDS_PER_TASK} * task index + attempt)")
     start = time.time()
     snapshot = _last_snapshot(root)
     if snapshot is not None:  # an interrupted recording: what it wrote after its last snapshot is dropped
@@ -268,7 +280,7 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
         bar = tqdm(total=counts[task], initial=len(seeds), desc=f"Recording {task}", unit="episode")
         while len(seeds) < counts[task]:
             attempt = len(seeds) + len(skipped_seeds)  # every earlier attempt was kept or skipped
-            episode_seed = seed + 1000 * task_index + attempt
+            episode_seed = seed + SEEDS_PER_TASK * task_index + attempt
             observation, _ = env.reset(seed=episode_seed)
             perturb = ActionNoise(*noise, seed=episode_seed)
             frames = []
@@ -290,6 +302,11 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
                     break
             if not success:
                 skipped_seeds.append(episode_seed)
+                if len(skipped_seeds) > failure_caps[task]:
+                    raise RuntimeError(
+                        f"the expert failed {len(skipped_seeds)} of {attempt + 1} attempts of {task} within "
+                        f"{max_steps} steps (action noise {noise[0]}, kept {len(seeds)} of {counts[task]}): lower the "
+                        "action noise, raise the step cap, or allow more failures (--max-failures)")
                 continue
             for frame in frames:
                 dataset.add_frame(frame)
@@ -341,6 +358,8 @@ def main() -> None:
                         help="execute the expert's position commands plus N(0, STD) noise, held --noise-hold steps; "
                              "the clean action is stored (DART)")
     parser.add_argument("--noise-hold", type=int, default=4, help="steps each noise draw is held")
+    parser.add_argument("--max-failures", type=int,
+                        help="failed expert attempts a task may have before the recording stops (default: 3x --episodes)")
     args = parser.parse_args()
     if args.no_multisampling and not (args.no_shadows or args.no_reflections):
         parser.exit(2, f"{parser.prog}: error: --no-multisampling goes with --no-shadows or --no-reflections\n")
@@ -348,7 +367,7 @@ def main() -> None:
     record(args.root, args.tasks, counts, args.size, args.max_steps, args.seed, crop=args.crop, extend=args.extend,
            shadows=not args.no_shadows, multisampling=not args.no_multisampling,
            reflections=not (args.no_shadows or args.no_reflections), action_noise=args.action_noise,
-           noise_hold=args.noise_hold)
+           noise_hold=args.noise_hold, max_failures=args.max_failures)
 
 
 if __name__ == "__main__":

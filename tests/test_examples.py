@@ -204,6 +204,18 @@ def test_record_with_action_noise_stores_the_clean_expert_action(tmp_path, monke
         rec.record(tmp_path / "more", ["reach-v3"], 2, 32, 150, 0, verbose=False, extend=tmp_path / "noisy")
 
 
+def test_record_stops_when_the_expert_keeps_failing(tmp_path):
+    # an expert that cannot solve the task (here: one step to reach in) is not tried for ever
+    sys.path.insert(0, str(EXAMPLES))
+    import record_metaworld_demos as rec
+
+    with pytest.raises(RuntimeError, match=r"failed 3 of 3 attempts of reach-v3 within 1 steps.*--max-failures"):
+        rec.record(tmp_path / "hopeless", ["reach-v3"], 2, 32, 1, 0, verbose=False, max_failures=2)
+    with pytest.raises(ValueError, match="exceed the 1000 seeds a task has"):
+        rec.record(tmp_path / "many", ["reach-v3"], 400, 32, 1, 0, verbose=False, max_failures=700)
+    assert not (tmp_path / "many").exists()
+
+
 def test_rt1_data_contract_and_load_pretrained(tmp_path):
     out = run("rt1_data_contract.py", f"--out={tmp_path / 'c'}", "--episodes=3", "--length=6", "--steps=2")
     assert "token_accuracy" in out and "mode_accuracy" in out
