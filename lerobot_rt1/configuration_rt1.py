@@ -10,7 +10,9 @@ from lerobot.configs.types import FeatureType
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_rt1.cpu_features import cpu_has_fast_bfloat16, say_amp_falls_back_to_float32
-from lerobot_rt1.optim import RT1AdamConfig
+from lerobot.optim.schedulers import LRSchedulerConfig
+
+from lerobot_rt1.optim import RT1AdamConfig, RT1CosineDecayConfig
 
 # The allowed values of the string fields (the modules that implement them check them too).
 BINNING_RULES = ("uniform", "rt1_official")  # action_tokenizer.py
@@ -22,6 +24,7 @@ DISCRETE_DECODINGS = ("classes", "rt1_official")  # action_tokenizer.py / RT1Pol
 INSTRUCTION_EMBEDDERS = ("use_multilingual_v3", "tfhub")  # instruction_embedding.py
 INITIALIZATIONS = ("rt1_official", "pytorch")  # initialization.py
 FRAME_PREPROCESSINGS = ("resize", "resize_with_pad")  # frames.py / RT1ImageFormatStep
+OPTIMIZER_SCHEDULES = ("constant", "cosine")  # optim.py
 
 # ImageNet's channel statistics, the encoder's input normalisation for new policies.
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -154,6 +157,10 @@ class RT1Config(PreTrainedConfig):
             and 50/320 of its 256x320 frames. (0, 0) turns it off.
         optimizer_lr / optimizer_eps / optimizer_weight_decay / optimizer_grad_clip_norm: Adam (RT-1: lr 1e-4,
             eps 1e-7, no weight decay).
+        optimizer_schedule: the learning rate over training: ``constant`` (RT-1's), or ``cosine``: a half cosine
+            from ``optimizer_lr`` down to ``scheduler_final_lr_ratio`` times it over ``scheduler_decay_steps``
+            (None: the rest of the run; fix it when a run is continued to more steps), after
+            ``scheduler_warmup_steps`` of linear warm-up (which ``constant`` also takes). ``optim.py``.
         compile_model: ``torch.compile`` the image encoder, TokenLearner and transformer for training and
             ``select_action`` (parameter names, and so checkpoints, unchanged), with ``compile_backend``
             (``inductor``; ``aot_eager`` only traces).
@@ -242,6 +249,10 @@ class RT1Config(PreTrainedConfig):
     optimizer_eps: float = 1e-7
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
+    optimizer_schedule: str = "constant"
+    scheduler_warmup_steps: int = 0
+    scheduler_decay_steps: int | None = None
+    scheduler_final_lr_ratio: float = 0.0
     compile_model: bool = False
     compile_backend: str = "inductor"
 
@@ -272,9 +283,15 @@ class RT1Config(PreTrainedConfig):
             ("instruction_embedder", self.instruction_embedder, INSTRUCTION_EMBEDDERS),
             ("initialization", self.initialization, INITIALIZATIONS),
             ("frame_preprocessing", self.frame_preprocessing, FRAME_PREPROCESSINGS),
+            ("optimizer_schedule", self.optimizer_schedule, OPTIMIZER_SCHEDULES),
         ):
             if value not in allowed:
                 raise ValueError(f"`{name}` must be one of {allowed}, got {value!r}.")
+        if self.scheduler_warmup_steps < 0 or (self.scheduler_decay_steps is not None and self.scheduler_decay_steps < 1):
+            raise ValueError(f"`scheduler_warmup_steps` must be >= 0 and `scheduler_decay_steps` >= 1 or None, got "
+                             f"{self.scheduler_warmup_steps} and {self.scheduler_decay_steps}.")
+        if not 0.0 <= self.scheduler_final_lr_ratio <= 1.0:
+            raise ValueError(f"`scheduler_final_lr_ratio` must lie in [0, 1], got {self.scheduler_final_lr_ratio}.")
         if not self.vision_backbone.startswith("efficientnet_b"):
             raise ValueError(
                 f"`vision_backbone` must be a torchvision EfficientNet (efficientnet_b0..b7), "
@@ -332,8 +349,14 @@ class RT1Config(PreTrainedConfig):
             grad_clip_norm=self.optimizer_grad_clip_norm,
         )
 
-    def get_scheduler_preset(self) -> None:
-        return None
+    def get_scheduler_preset(self) -> LRSchedulerConfig | None:
+        """None (a constant rate, as RT-1 trains) unless ``optimizer_schedule`` or a warm-up asks for one."""
+        if self.optimizer_schedule == "constant" and self.scheduler_warmup_steps == 0:
+            return None
+        constant = self.optimizer_schedule == "constant"  # a warm-up, then the rate held (no decay)
+        return RT1CosineDecayConfig(num_warmup_steps=self.scheduler_warmup_steps,
+                                    num_decay_steps=None if constant else self.scheduler_decay_steps,
+                                    final_lr_ratio=1.0 if constant else self.scheduler_final_lr_ratio)
 
     def validate_features(self) -> None:
         if not self.image_features:

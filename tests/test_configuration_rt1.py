@@ -105,3 +105,39 @@ def test_config_json_round_trip(tmp_path):
 def test_shipped_train_configs_parse(path):
     cfg = draccus.parse(TrainPipelineConfig, config_path=str(path), args=[])
     assert cfg.policy.type == "rt1" and isinstance(cfg.policy, RT1Config)
+
+
+def test_learning_rate_schedules():
+    # RT-1 trains at a constant rate; `cosine` warms up, decays along a half cosine, then holds the floor
+    import math
+
+    from lerobot.optim.schedulers import LRSchedulerConfig
+
+    assert RT1Config().get_scheduler_preset() is None
+
+    def rates(config, num_training_steps, steps=8):
+        optimizer = config.get_optimizer_preset().build(torch.nn.Linear(2, 2).parameters())
+        scheduler = config.get_scheduler_preset().build(optimizer, num_training_steps)
+        out = []
+        for _ in range(steps):
+            out.append(optimizer.param_groups[0]["lr"])
+            optimizer.step()
+            scheduler.step()
+        return out
+
+    cosine = dict(optimizer_lr=1e-3, optimizer_schedule="cosine", scheduler_warmup_steps=2, scheduler_final_lr_ratio=0.1)
+    expected = [1e-3 * f for f in (0.5, 1.0, 1.0, 0.1 + 0.45 * (1 + math.cos(math.pi / 4)), 0.55,
+                                   0.1 + 0.45 * (1 - math.cos(math.pi / 4)), 0.1, 0.1)]
+    fixed = tiny_config(**cosine, scheduler_decay_steps=4)
+    assert rates(fixed, 1000) == pytest.approx(expected)  # a fixed decay length ignores the run's length
+    assert rates(tiny_config(**cosine), 6) == pytest.approx(expected)  # None: the rest of a 6-step run
+    warmed = tiny_config(optimizer_lr=1e-3, scheduler_warmup_steps=2)  # constant, after a warm-up
+    assert rates(warmed, 100, 4) == pytest.approx([5e-4, 1e-3, 1e-3, 1e-3])
+    # the preset is what lerobot-train saves in train_config.json and reads back when it resumes
+    preset = fixed.get_scheduler_preset()
+    assert preset.type == "rt1_cosine_decay"
+    assert draccus.decode(LRSchedulerConfig, {"type": preset.type, **draccus.encode(preset)}) == preset
+    for bad in ({"optimizer_schedule": "linear"}, {"scheduler_warmup_steps": -1}, {"scheduler_decay_steps": 0},
+                {"scheduler_final_lr_ratio": 1.5}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            tiny_config(**bad)

@@ -83,10 +83,17 @@ def test_same_seed_same_losses_and_resume_matches_uninterrupted(trained):
     again = lerobot_cli("lerobot-train", *train_args(root / "ds", root / "same_seed", steps=4, save_freq=2))
     assert len(losses(log)) == 4 and losses(again) == losses(log)
     # Without random layers the resumed steps 3-4 are exactly the uninterrupted run's: weights, optimizer
-    # state and data order are restored.
+    # state, learning-rate schedule and data order are restored.
     no_noise = ["--policy.dropout=0", "--policy.backbone_stochastic_depth=0", "--policy.random_shift=[0,0]"]
-    exact = losses(lerobot_cli("lerobot-train", *train_args(root / "ds", root / "exact", steps=4, save_freq=2),
-                               *no_noise))
+    schedule = ["--policy.optimizer_schedule=cosine", "--policy.scheduler_warmup_steps=1",
+                "--policy.scheduler_decay_steps=3", "--policy.optimizer_lr=1e-3"]
+    exact_log = lerobot_cli("lerobot-train", *train_args(root / "ds", root / "exact", steps=4, save_freq=2),
+                            *no_noise, *schedule)
+    exact = losses(exact_log)
+    rates = [float(x) for x in re.findall(r"step:\S+ .*?lr:([0-9.e+-]+)", exact_log)]
+    assert rates == pytest.approx([1e-3, 7.5e-4, 2.5e-4, 0.0], abs=1e-6), rates  # as logged, after each update
+    saved = json.loads((root / "exact/checkpoints/000002/pretrained_model/train_config.json").read_text())
+    assert saved["scheduler"]["type"] == "rt1_cosine_decay"
     resumed = resume_from_step_2(root / "exact")
     assert re.findall(r"step:(\d+) smpl", resumed) == ["3", "4"]
     assert losses(resumed) == exact[2:]
