@@ -665,6 +665,28 @@ def grasp_lines(results: dict, groups: dict[str, list[str]]) -> list[str]:
     return ["", line + "."]
 
 
+def seen_configs_lines(results: dict, groups: dict[str, list[str]]) -> list[str]:
+    """results.md's lines on RT-1 in the configurations its demonstrations were recorded in (``--seen-configs``),
+    beside its score on unseen seeds: what a protocol of fixed configurations would report."""
+    seen = results.get("seen_configs")
+    if not seen or not seen["evals"]:
+        return []
+    evals, unseen = seen["evals"], results["policies"].get("rt1", {}).get("eval", {}).get("default", {})
+
+    def pct(m: float | None) -> str:
+        return "-" if m is None else f"{100 * m:.1f}"
+
+    line = (f"On the demonstrations' own configurations (the first {seen['episodes']} demonstration seeds of each "
+            f"task, RT-1's closed loop of the checks): {len(evals)} of {len(results['tasks'])} tasks run, mean "
+            f"{pct(sum(e['success'] for e in evals.values()) / len(evals))} %")
+    if groups:
+        scored = group_success(unseen, groups)
+        line += "; by group (these configurations / unseen seeds): " + ", ".join(
+            f"{g.replace('_', ' ')} {pct(seen['groups'][g])} / {pct(scored['groups'][g])}" for g in groups)
+        line += (f"; mean of the group means {pct(seen['group_mean'])} / {pct(scored['group_mean'])}")
+    return ["", line + "."]
+
+
 def heldout_lines(results: dict, groups: dict[str, list[str]]) -> list[str]:
     """results.md's lines on RT-1's fit to held-out demonstrations (``fit_on_heldout``), checkpoint by
     checkpoint: by group where the tasks make whole groups, else by task."""
@@ -808,6 +830,7 @@ def write_results(results: dict, results_dir: Path) -> None:
             lines[-1] += (f" Its {len(failed)} unseen failures end a median {cm['distance_m']:.1f} cm from the goal: "
                           f"{cm['along_ray_m']:.1f} cm along the camera ray through the goal, {cm['across_ray_m']:.1f} "
                           "cm across it.")
+    lines += seen_configs_lines(results, groups)
     full = results.get("act_full_frames")
     if full:
         resized = results["policies"].get("act", {}).get("eval", {}).get("chunk", {}).get(full["task"])
@@ -935,7 +958,7 @@ def keep_reported(results: dict, previous: dict) -> None:
     for stage in ("train", "eval"):
         results["wall_s"][stage].update(previous.get("wall_s", {}).get(stage, {}))
     results.update({k: previous[k] for k in ("language_swap", "seen_vs_unseen", "paraphrase", "heldout_fit",
-                                             "act_full_frames", "scaling")
+                                             "act_full_frames", "scaling", "seen_configs")
                     if k in previous})
 
 
@@ -992,6 +1015,10 @@ def main() -> None:
                         default=["drawer-open-v3:drawer-close-v3", "window-open-v3:window-close-v3"],
                         help="ENV_TASK:OTHER_TASK pairs: RT-1 in ENV_TASK told OTHER_TASK's instruction")
     parser.add_argument("--seen", nargs="*", default=["reach-v3", "push-v3"], help="tasks of the seen/unseen check")
+    parser.add_argument("--seen-configs", type=int, default=0, metavar="N",
+                        help="checks stage: RT-1 in every task on the configurations of its first N demonstrations "
+                             "(their seeds), what a protocol of fixed configurations measures, scored by group as "
+                             "the published table (0: not run)")
     parser.add_argument("--paraphrase", nargs="*", default=[], metavar="TASK=TEXT",
                         help="RT-1 in TASK told TEXT, a rewording of its instruction never seen in training, "
                              "against its own instruction (same unseen seeds)")
@@ -1149,14 +1176,26 @@ def main() -> None:
                           {kind: (task, TASK_DESCRIPTIONS[task], seeds, f"{task}_{kind}.json")
                            for kind, seeds in (("seen", seen_seeds), ("unseen", unseen))}))
         checks = args.out / f"checks_{args.steps}"
+        if args.seen_configs:  # one "pair" of a side per task: its demonstrations' own first configurations
+            for task in tasks:
+                pairs.append(("seen_configs", {}, {task: (task, TASK_DESCRIPTIONS[task],
+                                                          recording["tasks"][task]["seeds"][: args.seen_configs],
+                                                          f"{task}_seen{args.seen_configs}.json")}))
         loops = closed_loops([
             {"checkpoint": checkpoint("rt1"), "task": task, "instruction": instruction, "seeds": seeds,
              "max_steps": args.eval_max_steps, "size": args.size, "out": checks / name, "run": run_rt1,
              "crop": args.crop, "render": args.render}
             for _, _, sides in pairs for task, instruction, seeds, name in sides.values()], args.eval_jobs)
+        seen_configs = {}
         for section, fields, sides in pairs:
             done = [next(loops) for _ in sides]
-            if all(done):
+            if section == "seen_configs":
+                if done[0]:
+                    seen_configs.update(dict(zip(sides, done, strict=True)))
+                    results["seen_configs"] = {"episodes": args.seen_configs, "evals": seen_configs,
+                                               **group_success(seen_configs, difficulty_groups(tasks))}
+                    write_results(results, args.results)
+            elif all(done):
                 results[section].append({**fields, **dict(zip(sides, done, strict=True))})
                 write_results(results, args.results)
         if args.heldout_demos and run_rt1:

@@ -40,7 +40,7 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     # setting, the checks), CI-sized; then a second run reuses every stage instead of redoing it
     args = [f"--out={tmp_path / 'mw'}", f"--results={tmp_path / 'res'}", *MW_SMOKE, "--swap", "reach-v3:push-v3",
             "--seen", "reach-v3", "--paraphrase", "reach-v3=move the gripper to the goal", "--heldout-demos=1",
-            "--heldout-frames=3", "--fit-every=2", "--eval-jobs=2", "--scaling-demos"]
+            "--heldout-frames=3", "--fit-every=2", "--eval-jobs=2", "--scaling-demos", "--seen-configs=1"]
     run("metaworld_multitask.py", *args)
     results = json.loads((tmp_path / "res/results.json").read_text())
     assert results["recording"]["tasks"]["reach-v3"]["episodes"] == 2
@@ -64,6 +64,10 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     assert ended["seed"] == 10_000 and ended["along_ray_m"] <= ended["distance_m"] >= ended["across_ray_m"]
     assert abs(ended["along_ray_m"] ** 2 + ended["across_ray_m"] ** 2 - ended["distance_m"] ** 2) < 1e-3
     assert "along the camera ray" in table or ended["success"]
+    on_demos = results["seen_configs"]  # the fixed-configuration protocol's column: the demonstrations' seeds
+    assert on_demos["episodes"] == 1 and list(on_demos["evals"]) == ["reach-v3"]
+    assert on_demos["evals"]["reach-v3"]["seeds"] == results["recording"]["tasks"]["reach-v3"]["seeds"][:1]
+    assert "On the demonstrations' own configurations" in table
     [paraphrase] = results["paraphrase"]
     assert paraphrase["task"] == "reach-v3" and paraphrase["own"]["instruction"] == "Reach a goal position"
     assert paraphrase["paraphrase"]["instruction"] == "move the gripper to the goal"
@@ -343,8 +347,16 @@ def test_mt50_is_scored_by_difficulty_group_as_published(tmp_path):
                "policies": {"rt1": {"label": "RT-1", "train_wall_s": 1.0, "loss_curve": [(1, 5.0)],
                                     "loss_name": "token cross-entropy", "eval": {"default": evals}}},
                "wall_s": {"record": 1.0, "train": {"rt1": 1.0}, "eval": {"rt1/default": 1.0}}}
+    from metaworld_multitask import seen_configs_lines
+
+    assert seen_configs_lines(results, groups) == []  # not run: no line
+    on_demos = {t: {**e, "success": 1.0} for t, e in evals.items() if t not in groups["very_hard"]}
+    results["seen_configs"] = {"episodes": 10, "evals": on_demos, **group_success(on_demos, groups)}
     write_results(results, tmp_path / "res")
     table = (tmp_path / "res/results.md").read_text()
+    # every task but the very hard ones solved on its demonstrations' configurations: (1 + 1 + 1 + 0 groups) / 4
+    assert ("45 of 50 tasks run, mean 100.0 %; by group (these configurations / unseen seeds): easy 100.0 / 100.0, "
+            "medium 100.0 / 0.0, hard 100.0 / 5.0, very hard - / 0.0; mean of the group means - / 26.2.") in table
     assert "rendered without shadows, reflections or multisampling in recording and evaluation alike" in table
     assert "| **mean over tasks (pooled)** | | | **57%** |" in table
     assert "| **easy (28 tasks)** | | | **100%** |" in table and "| **very hard (5 tasks)** | | | **0%** |" in table
