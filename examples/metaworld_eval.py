@@ -21,7 +21,8 @@ Every other argument is `lerobot-eval`'s, and LeRobot's own evaluation loop runs
 - `--no-shadows` renders without MuJoCo's shadows and reflections, as `record_metaworld_demos.py
   --no-shadows` recorded (about 4x cheaper a frame on a CPU); `--no-multisampling` with it also without
   anti-aliasing (another ~2x), as `--no-multisampling` recorded; `--no-reflections` keeps the shadows and
-  drops only the floor reflections (with `--no-multisampling`: the study's `--render shadows`).
+  drops only the floor reflections (with `--no-multisampling`: the study's `--render shadows`), and
+  `--shadow-size=N` draws the shadows from an N-texel map, as `--shadow-size` recorded.
 - `--max-episode-steps=N` ends an episode after N steps instead of MetaWorld's fixed 500 (LeRobot
   0.6.1's `--env.episode_length` does not reach `MetaworldEnv`). A solved episode ends when it is
   solved either way, so a cap changes only how long a failure may keep trying; use the same cap for
@@ -36,20 +37,21 @@ from pathlib import Path
 from lerobot.envs.metaworld import MetaworldEnv
 
 sys.path.insert(0, str(Path(__file__).parent))
-from record_metaworld_demos import resize, set_render  # noqa: E402
+from record_metaworld_demos import is_lerobot_render, resize, set_render  # noqa: E402
 from scheduling import quiet_torchcodec_warning
 
 ERROR = f"{Path(__file__).name}: error: "  # a command-line error is this one line
 
 def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: int | None = None,
                         crop: tuple[int, int, int, int] | None = None, shadows: bool = True,
-                        multisampling: bool = True, reflections: bool | None = None) -> None:
+                        multisampling: bool = True, reflections: bool | None = None,
+                        shadow_size: int | None = None) -> None:
     """Change ``MetaworldEnv`` in this process (and the env workers it forks): ``render()`` returns the
     full frame of the latest observation instead of rendering again, episodes last at most
     ``max_episode_steps`` (None: MetaWorld's 500), and the ``pixels`` observation is resized to
     ``observation_size`` squared (None: 480x480 as rendered), from the window ``crop`` = (top, left,
-    height, width) of the frame (None: all of it); ``shadows``, ``reflections`` (None: as ``shadows``) and
-    ``multisampling`` as ``set_render``."""
+    height, width) of the frame (None: all of it); ``shadows``, ``reflections`` (None: as ``shadows``),
+    ``multisampling`` and ``shadow_size`` as ``set_render``."""
     reflections = shadows if reflections is None else reflections
     if crop is not None and observation_size is None:
         raise ValueError("a crop needs an observation size to resize the window to")
@@ -68,8 +70,8 @@ def patch_metaworld_env(max_episode_steps: int | None = None, observation_size: 
     def _ensure_env(self):
         first = self._env is None
         ensure_env(self)
-        if first and not (shadows and reflections and multisampling):
-            set_render(self, shadows, reflections, multisampling)
+        if first and not is_lerobot_render(shadows, reflections, multisampling, shadow_size):
+            set_render(self, shadows, reflections, multisampling, shadow_size)
 
     def _format_raw_obs(self, raw_obs):
         observation = format_obs(self, raw_obs)
@@ -95,7 +97,7 @@ def restore_metaworld_env() -> None:
 
 def main(argv: list[str]) -> None:
     quiet_torchcodec_warning()
-    options = {"--max-episode-steps": None, "--observation-size": None}
+    options = {"--max-episode-steps": None, "--observation-size": None, "--shadow-size": None}
     crop, shadows, reflections, multisampling, rest = None, True, True, True, []
     for arg in argv:
         name, _, value = arg.partition("=")
@@ -121,8 +123,10 @@ def main(argv: list[str]) -> None:
     if not multisampling and shadows and reflections:
         raise SystemExit(f"{ERROR}--no-multisampling goes with --no-shadows or --no-reflections (as "
                          "record_metaworld_demos.py records)")
+    if options["--shadow-size"] is not None and not shadows:
+        raise SystemExit(f"{ERROR}--shadow-size goes with shadows on (not with --no-shadows)")
     patch_metaworld_env(options["--max-episode-steps"], options["--observation-size"], crop, shadows, multisampling,
-                        reflections)
+                        reflections, options["--shadow-size"])
     from lerobot.scripts.lerobot_eval import main as lerobot_eval
 
     sys.argv = [sys.argv[0], *rest]

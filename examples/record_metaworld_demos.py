@@ -60,17 +60,29 @@ def resize(frame: np.ndarray, size: int, crop: tuple[int, int, int, int] | None 
     return (x[0].permute(1, 2, 0) * 255).round().clamp(0, 255).byte().numpy()
 
 
-def set_render(env: MetaworldEnv, shadows: bool = True, reflections: bool = True, multisampling: bool = True) -> None:
+def set_render(env: MetaworldEnv, shadows: bool = True, reflections: bool = True, multisampling: bool = True,
+               shadow_size: int | None = None) -> None:
     """Make ``env`` render its scene with or without MuJoCo's shadows, floor reflections and 4x anti-aliasing,
-    from its first frame on (multisampling is set before the renderer is made, so before the env's first
-    frame): the same objects and camera, each off costing less CPU time a software-rendered frame.
+    from its first frame on (multisampling and the shadow map are set before the renderer is made, so before
+    the env's first frame): the same objects and camera, each off costing less CPU time a software-rendered
+    frame. ``shadow_size``: the shadow map's side in texels (None: the model's, MetaWorld's 4096); it halves
+    what shadows cost a frame at 2048 and below, and a 96 px frame barely shows it (``time_renders.py``).
     Recording and evaluation must then both render this way."""
+    if shadow_size is not None and (shadow_size < 1 or not shadows):
+        raise ValueError(f"shadow_size {shadow_size}: a positive shadow map size, and only with shadows on")
     env._ensure_env()
     if not multisampling:
         env._env.model.vis.quality.offsamples = 0
+    if shadow_size is not None:
+        env._env.model.vis.quality.shadowsize = shadow_size
     scene = env._env.mujoco_renderer._get_viewer("rgb_array").scn
     scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(shadows)
     scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(reflections)
+
+
+def is_lerobot_render(shadows: bool, reflections: bool, multisampling: bool, shadow_size: int | None = None) -> bool:
+    """Whether these ``set_render`` settings are LeRobot's own (nothing to change)."""
+    return shadows and reflections and multisampling and shadow_size is None
 
 
 def render_without_shadows(env: MetaworldEnv, multisampling: bool = True) -> None:
@@ -79,11 +91,11 @@ def render_without_shadows(env: MetaworldEnv, multisampling: bool = True) -> Non
     set_render(env, shadows=False, reflections=False, multisampling=multisampling)
 
 
-def render_settings(summary: dict) -> tuple[bool, bool, bool]:
-    """(shadows, reflections, multisampling) of a recording summary (reflections went with shadows before
-    they could be set apart)."""
+def render_settings(summary: dict) -> tuple[bool, bool, bool, int | None]:
+    """(shadows, reflections, multisampling, shadow_size) of a recording summary (reflections went with shadows
+    before they could be set apart)."""
     shadows = summary.get("shadows", True)
-    return shadows, summary.get("reflections", shadows), summary.get("multisampling", True)
+    return shadows, summary.get("reflections", shadows), summary.get("multisampling", True), summary.get("shadow_size")
 
 
 class ActionNoise:
@@ -123,7 +135,7 @@ def episode_counts(tasks: list[str], default: int, overrides: list[str] | None =
 def _open_copy(root: Path, source: Path, tasks: list[str], size: int, max_steps: int, seed: int,
                crop: tuple[int, int, int, int] | None, shadows: bool,
                multisampling: bool = True, reflections: bool | None = None,
-               noise: tuple[float, int] = (0.0, 1)) -> tuple[LeRobotDataset, dict]:
+               noise: tuple[float, int] = (0.0, 1), shadow_size: int | None = None) -> tuple[LeRobotDataset, dict]:
     """Copy the recording ``source`` (finished, or a snapshot of an unfinished one) to ``root`` and open it
     for more episodes; returns it with ``source``'s summary."""
     summary_file = source / "recording_summary.json"
@@ -135,10 +147,11 @@ def _open_copy(root: Path, source: Path, tasks: list[str], size: int, max_steps:
               *render_settings(summary),
               (recorded_noise["std"], recorded_noise["hold"] if recorded_noise["std"] else 1))
     ours = (tasks[:len(summary["tasks"])], size, list(crop) if crop else None, max_steps, seed, shadows,
-            shadows if reflections is None else reflections, multisampling, (noise[0], noise[1] if noise[0] else 1))
+            shadows if reflections is None else reflections, multisampling, shadow_size,
+            (noise[0], noise[1] if noise[0] else 1))
     if theirs != ours:
         raise ValueError(f"{source} was recorded with (tasks, size, crop, max_steps, seed, shadows, reflections, "
-                         f"multisampling, action noise) = {theirs}, "
+                         f"multisampling, shadow_size, action noise) = {theirs}, "
                          f"not {ours}: it cannot be extended or continued with these settings")
     shutil.copytree(source, root)
     (root / "recording_summary.json").unlink()  # written again once the recording is finished
@@ -182,7 +195,7 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
            verbose: bool = True, crop: tuple[int, int, int, int] | None = None, extend: Path | None = None,
            snapshot_every: int = 10, shadows: bool = True, multisampling: bool = True,
            reflections: bool | None = None, action_noise: float = 0.0, noise_hold: int = 4,
-           max_failures: int | None = None) -> dict:
+           max_failures: int | None = None, shadow_size: int | None = None) -> dict:
     """Record ``episodes`` successful expert episodes of each task (an int, or {task: n}) into ``root``.
 
     Attempt ``a`` of the ``i``-th task uses seed ``seed + 1000 * i + a``. ``extend``: start from a copy of
@@ -193,7 +206,7 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
     ``snapshot_dir(root)``; a recording that stopped (``root`` without ``recording_summary.json``) is
     continued from its last snapshot by the same call, with the same episodes and seeds as if it had
     not stopped. The snapshot is removed once ``root`` is finished. ``shadows``, ``reflections`` (None: as
-    ``shadows``) and ``multisampling`` say how every frame is rendered (``set_render``). ``action_noise`` > 0
+    ``shadows``), ``multisampling`` and ``shadow_size`` say how every frame is rendered (``set_render``). ``action_noise`` > 0
     executes the expert's action with ``ActionNoise(action_noise, noise_hold)`` and stores the clean one, so
     the kept (successful) episodes show the expert recovering from the drift.
 
@@ -203,6 +216,8 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
     """
     reflections = shadows if reflections is None else reflections
     noise = (float(action_noise), int(noise_hold))
+    if shadow_size is not None and (shadow_size < 1 or not shadows):
+        raise ValueError(f"shadow_size {shadow_size}: a positive shadow map size, and only with shadows on")
     counts = episodes if isinstance(episodes, dict) else dict.fromkeys(tasks, episodes)
     if sorted(counts) != sorted(tasks):
         raise ValueError(f"episode counts are for {sorted(counts)}, the tasks are {sorted(tasks)}")
@@ -219,7 +234,7 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
     if snapshot is not None:  # an interrupted recording: what it wrote after its last snapshot is dropped
         shutil.rmtree(root, ignore_errors=True)
         dataset, summary = _open_copy(root, snapshot, tasks, size, max_steps, seed, crop, shadows, multisampling,
-                                      reflections, noise)
+                                      reflections, noise, shadow_size)
         summary["resumed"] = summary.get("resumed", 0) + 1
         if verbose:
             print(f"Continuing the recording from {snapshot}: "
@@ -241,11 +256,13 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
             summary["reflections"] = reflections
         if not multisampling:
             summary["multisampling"] = False
+        if shadow_size is not None:
+            summary["shadow_size"] = shadow_size
         if action_noise:
             summary["action_noise"] = {"std": noise[0], "hold": noise[1]}
     else:
         dataset, summary = _open_copy(root, Path(extend), tasks, size, max_steps, seed, crop, shadows, multisampling,
-                                      reflections, noise)
+                                      reflections, noise, shadow_size)
         if len(summary["tasks"]) != len(tasks):
             raise ValueError(f"{extend} holds the tasks {list(summary['tasks'])}, not {tasks}: --extend needs a "
                              "finished recording of the same tasks")
@@ -275,8 +292,8 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
         lengths = [before["mean_length"]] * len(seeds)  # only their mean is kept
 
         env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
-        if not (shadows and reflections and multisampling):
-            set_render(env, shadows, reflections, multisampling)
+        if not is_lerobot_render(shadows, reflections, multisampling, shadow_size):
+            set_render(env, shadows, reflections, multisampling, shadow_size)
         bar = tqdm(total=counts[task], initial=len(seeds), desc=f"Recording {task}", unit="episode")
         while len(seeds) < counts[task]:
             attempt = len(seeds) + len(skipped_seeds)  # every earlier attempt was kept or skipped
@@ -354,6 +371,9 @@ def main() -> None:
     parser.add_argument("--no-multisampling", action="store_true",
                         help="with --no-shadows or --no-reflections: also without anti-aliasing (~2x cheaper again; "
                              "evaluate the same way)")
+    parser.add_argument("--shadow-size", type=int,
+                        help="the shadow map's side in texels (default: MetaWorld's 4096; 2048 halves what shadows "
+                             "cost a frame; evaluate the same way)")
     parser.add_argument("--action-noise", type=float, default=0.0, metavar="STD",
                         help="execute the expert's position commands plus N(0, STD) noise, held --noise-hold steps; "
                              "the clean action is stored (DART)")
@@ -367,7 +387,7 @@ def main() -> None:
     record(args.root, args.tasks, counts, args.size, args.max_steps, args.seed, crop=args.crop, extend=args.extend,
            shadows=not args.no_shadows, multisampling=not args.no_multisampling,
            reflections=not (args.no_shadows or args.no_reflections), action_noise=args.action_noise,
-           noise_hold=args.noise_hold, max_failures=args.max_failures)
+           noise_hold=args.noise_hold, max_failures=args.max_failures, shadow_size=args.shadow_size)
 
 
 if __name__ == "__main__":

@@ -77,11 +77,6 @@ def test_metaworld_eval_frames():
         patch_metaworld_env(shadows=False)
         env = MetaworldEnv(task="reach-v3", obs_type="pixels_agent_pos")
         plain, _ = env.reset(seed=3)
-        recorder_env = MetaworldEnv.__new__(MetaworldEnv)  # LeRobot's env, set up as the recorder does
-        MetaworldEnv._lerobot_methods[0](recorder_env, task="reach-v3", obs_type="pixels_agent_pos")
-        render_without_shadows(recorder_env)
-        recorded, _ = recorder_env.reset(seed=3)
-        assert np.array_equal(plain["pixels"], recorded["pixels"])
         import mujoco
 
         plain_frame = np.flip(env._env.render(), (0, 1))
@@ -90,21 +85,38 @@ def test_metaworld_eval_frames():
         lit = np.flip(env._env.render(), (0, 1))
         assert not np.array_equal(lit, plain_frame) and np.abs(lit.astype(int) - plain_frame).mean() < 40
         env.close()
+        restore_metaworld_env()
+        recorder_env = MetaworldEnv(task="reach-v3", obs_type="pixels_agent_pos")  # LeRobot's, as the recorder sets it
+        render_without_shadows(recorder_env)
+        recorded, _ = recorder_env.reset(seed=3)
         recorder_env.close()
-        # shadows only (no reflections, no multisampling): the recorder's --no-reflections --no-multisampling
-        patch_metaworld_env(reflections=False, multisampling=False)
+        assert np.array_equal(plain["pixels"], recorded["pixels"])
+        # shadows only (no reflections, no multisampling), from a smaller shadow map: the recorder's
+        # --no-reflections --no-multisampling --shadow-size. One env at a time: MuJoCo renderers alive in one
+        # process draw into the newest one's GL buffers (its samples and shadow map)
+        patch_metaworld_env(reflections=False, multisampling=False, shadow_size=1024)
         env = MetaworldEnv(task="reach-v3", obs_type="pixels_agent_pos")
         shaded, _ = env.reset(seed=3)
-        recorder_env = MetaworldEnv.__new__(MetaworldEnv)
-        MetaworldEnv._lerobot_methods[0](recorder_env, task="reach-v3", obs_type="pixels_agent_pos")
-        set_render(recorder_env, shadows=True, reflections=False, multisampling=False)
-        recorded, _ = recorder_env.reset(seed=3)
-        assert np.array_equal(shaded["pixels"], recorded["pixels"])
         flags = env._env.mujoco_renderer._get_viewer("rgb_array").scn.flags
         assert flags[mujoco.mjtRndFlag.mjRND_SHADOW] == 1 and flags[mujoco.mjtRndFlag.mjRND_REFLECTION] == 0
-        assert env._env.model.vis.quality.offsamples == 0
+        assert env._env.model.vis.quality.offsamples == 0 and env._env.model.vis.quality.shadowsize == 1024
         env.close()
-        recorder_env.close()
+        restore_metaworld_env()  # the recorder's envs are LeRobot's own
+
+        def recorders_first_frame(**render):
+            recorder_env = MetaworldEnv(task="reach-v3", obs_type="pixels_agent_pos")
+            set_render(recorder_env, **render)
+            recorded, _ = recorder_env.reset(seed=3)
+            recorder_env.close()
+            return recorded["pixels"]
+
+        only_shadows = {"shadows": True, "reflections": False, "multisampling": False}
+        assert np.array_equal(shaded["pixels"], recorders_first_frame(**only_shadows, shadow_size=1024))
+        sharper = recorders_first_frame(**only_shadows)  # MetaWorld's 4096-texel map
+        assert not np.array_equal(sharper, shaded["pixels"])  # the same shadows, other texels
+        assert np.abs(sharper.astype(int) - shaded["pixels"]).mean() < 1
+        with pytest.raises(ValueError, match="only with shadows on"):
+            set_render(env, shadows=False, shadow_size=1024)
     finally:
         restore_metaworld_env()
     with pytest.raises(ValueError, match=r"\(200, 0, 320, 320\) does not fit in a frame of shape \(480, 480, 3\)"):

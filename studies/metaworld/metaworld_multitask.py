@@ -65,11 +65,14 @@ TASK_SETS = {
              "button-press-topdown-v3", "peg-insert-side-v3", "window-open-v3", "window-close-v3"],
     "mt50": _mt50(),
 }
+SHADOW_MAP = 2048  # the shadow map of --render shadows, in texels
 RENDERS = {  # --render: how MuJoCo draws every frame, in recording and evaluation alike
     "lerobot": [],  # LeRobot's MetaworldEnv as it is: shadows, reflections, 4x multisampling
     "no-shadows": ["--no-shadows"],  # without shadows and reflections (the quickstart's)
     "flat": ["--no-shadows", "--no-multisampling"],  # and without anti-aliasing
-    "shadows": ["--no-reflections", "--no-multisampling"],  # shadows only: no reflections, no anti-aliasing
+    # shadows only: no reflections, no anti-aliasing, a 2048-texel shadow map (MetaWorld's 4096 costs twice as
+    # much a frame, and a 96 px frame barely shows the difference: time_renders.py)
+    "shadows": ["--no-reflections", "--no-multisampling", f"--shadow-size={SHADOW_MAP}"],
 }
 RENDER_WORDS = {"lerobot": "as LeRobot's MetaworldEnv renders (shadows, reflections, 4x multisampling)",
                 "no-shadows": "without shadows or reflections", "flat": "without shadows, reflections or multisampling",
@@ -304,17 +307,19 @@ def job_threads(jobs: int) -> dict | None:
     return {**os.environ, "OMP_NUM_THREADS": share, "MKL_NUM_THREADS": share, "LP_NUM_THREADS": share}
 
 
-def render_flags(render: str) -> dict[str, bool]:
-    """``record``'s render arguments for ``--render`` (``RENDERS``)."""
+def render_flags(render: str) -> dict[str, bool | int | None]:
+    """``record``'s (and ``set_render``'s) render arguments for ``--render`` (``RENDERS``)."""
     return {"shadows": render in ("lerobot", "shadows"), "reflections": render == "lerobot",
-            "multisampling": render in ("lerobot", "no-shadows")}
+            "multisampling": render in ("lerobot", "no-shadows"),
+            "shadow_size": SHADOW_MAP if render == "shadows" else None}
 
 
 def recorded_render(recording: dict) -> str:
     """The ``--render`` a recording summary was made with."""
     from record_metaworld_demos import render_settings
 
-    flags = dict(zip(("shadows", "reflections", "multisampling"), render_settings(recording), strict=True))
+    flags = dict(zip(("shadows", "reflections", "multisampling", "shadow_size"), render_settings(recording),
+                     strict=True))
     return next(name for name in RENDERS if render_flags(name) == flags)
 
 
@@ -346,7 +351,7 @@ def closed_loop(checkpoint: Path, task: str, instruction: str, seeds: list[int],
 
     policy = RT1Policy.from_pretrained(checkpoint)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
-    patch_metaworld_env(max_steps, size, crop, shadows=render == "lerobot", multisampling=render != "flat")
+    patch_metaworld_env(max_steps, size, crop, **render_flags(render))
     try:
         solved_in, errors, start = [], [], time.time()
         env = MetaworldEnv(task=task, obs_type="pixels_agent_pos")

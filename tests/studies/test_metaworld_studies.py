@@ -590,13 +590,17 @@ def test_pretrain_then_fine_tune_against_scratch(tmp_path, monkeypatch, capsys):
 def test_time_renders_prints_each_renders_cost(monkeypatch, capsys):
     import time_renders
 
-    monkeypatch.setattr(sys, "argv", ["time_renders.py", "--tasks", "reach-v3", "--frames=2"])
+    monkeypatch.setattr(sys, "argv", ["time_renders.py", "--tasks", "reach-v3", "--frames=2", "--rounds=1",
+                                      "--shadow-sizes", "4096"])
     capsys.readouterr()
     time_renders.main()
     timed = json.loads(capsys.readouterr().out.splitlines()[-1])
-    assert set(timed["ms_per_frame"]["reach-v3"]) == {"lerobot", "no-shadows", "flat", "shadows"}
+    assert set(timed["ms_per_frame"]["reach-v3"]) == {"lerobot", "no-shadows", "flat", "shadows", "shadows@4096"}
     assert all(ms > 0 for ms in timed["ms_per_frame"]["reach-v3"].values())
     assert timed["relative_to_flat"]["flat"] == 1.0 and timed["frames"] == 2
+    assert timed["settings"]["shadows"] == {"shadows": True, "reflections": False, "multisampling": False,
+                                            "shadow_size": 2048}
+    assert timed["settings"]["shadows@4096"]["shadow_size"] == 4096
 
 
 def test_an_arms_config_changes_reach_rt1s_training_and_the_identity(monkeypatch):
@@ -652,3 +656,30 @@ def test_workspace_crop_projects_where_the_frame_shows_a_point(monkeypatch, caps
     box = result["boxes"]["reach-v3"]
     assert top <= box[0] and left <= box[1] and box[2] <= top + size and box[3] <= left + size
     assert result["outside"] == [] and result["pixels_gained"] > 1
+
+
+def test_each_render_is_the_same_in_recording_and_evaluation(tmp_path, monkeypatch):
+    # --render NAME gives the recorder and metaworld_eval.py the same settings (the shadows arm's smaller
+    # shadow map included), and a recording says which render it was made with
+    sys.path.insert(0, str(EXAMPLES))
+    import lerobot.scripts.lerobot_eval
+    import metaworld_eval
+    import record_metaworld_demos as rec
+    from metaworld_multitask import RENDERS, SHADOW_MAP, recorded_render, render_flags
+
+    monkeypatch.setattr(lerobot.scripts.lerobot_eval, "main", lambda: None)
+    monkeypatch.setattr(sys, "argv", ["metaworld_eval.py"])  # (main sets it for lerobot-eval)
+    for render, eval_flags in RENDERS.items():
+        seen = {}
+        monkeypatch.setattr(metaworld_eval, "patch_metaworld_env", lambda *a, seen=seen: seen.update(args=a))
+        metaworld_eval.main(eval_flags)
+        _, _, _, shadows, multisampling, reflections, shadow_size = seen["args"]
+        assert render_flags(render) == {"shadows": shadows, "reflections": reflections,
+                                        "multisampling": multisampling, "shadow_size": shadow_size}, render
+    summary = rec.record(tmp_path / "shadows", ["reach-v3"], 1, 32, 150, 0, verbose=False, **render_flags("shadows"))
+    assert summary["shadow_size"] == SHADOW_MAP and recorded_render(summary) == "shadows"
+    assert recorded_render(rec.record(tmp_path / "flat", ["reach-v3"], 1, 32, 150, 0, verbose=False,
+                                      **render_flags("flat"))) == "flat"
+    with pytest.raises(ValueError, match=r"shadow_size.*2048"):  # never continued with another shadow map
+        rec.record(tmp_path / "more", ["reach-v3"], 2, 32, 150, 0, verbose=False, extend=tmp_path / "shadows",
+                   **{**render_flags("shadows"), "shadow_size": None})
