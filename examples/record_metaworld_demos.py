@@ -65,8 +65,8 @@ def set_render(env: MetaworldEnv, shadows: bool = True, reflections: bool = True
     """Make ``env`` render its scene with or without MuJoCo's shadows, floor reflections and 4x anti-aliasing,
     from its first frame on (multisampling and the shadow map are set before the renderer is made, so before
     the env's first frame): the same objects and camera, each off costing less CPU time a software-rendered
-    frame. ``shadow_size``: the shadow map's side in texels (None: the model's, MetaWorld's 4096); it halves
-    what shadows cost a frame at 2048 and below, and a 96 px frame barely shows it (``time_renders.py``).
+    frame. ``shadow_size``: the shadow map's side in texels (None: the model's, MetaWorld's 4096); 1024 costs
+    0.6x as much a frame with shadows, and a 96 px frame barely shows it (``time_renders.py``).
     Recording and evaluation must then both render this way."""
     if shadow_size is not None and (shadow_size < 1 or not shadows):
         raise ValueError(f"shadow_size {shadow_size}: a positive shadow map size, and only with shadows on")
@@ -372,8 +372,8 @@ def main() -> None:
                         help="with --no-shadows or --no-reflections: also without anti-aliasing (~2x cheaper again; "
                              "evaluate the same way)")
     parser.add_argument("--shadow-size", type=int,
-                        help="the shadow map's side in texels (default: MetaWorld's 4096; 2048 halves what shadows "
-                             "cost a frame; evaluate the same way)")
+                        help="the shadow map's side in texels (default: MetaWorld's 4096; 1024 costs 0.6x as much a "
+                             "frame with shadows; evaluate the same way)")
     parser.add_argument("--action-noise", type=float, default=0.0, metavar="STD",
                         help="execute the expert's position commands plus N(0, STD) noise, held --noise-hold steps; "
                              "the clean action is stored (DART)")

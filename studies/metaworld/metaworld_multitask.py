@@ -65,12 +65,12 @@ TASK_SETS = {
              "button-press-topdown-v3", "peg-insert-side-v3", "window-open-v3", "window-close-v3"],
     "mt50": _mt50(),
 }
-SHADOW_MAP = 2048  # the shadow map of --render shadows, in texels
+SHADOW_MAP = 1024  # the shadow map of --render shadows, in texels
 RENDERS = {  # --render: how MuJoCo draws every frame, in recording and evaluation alike
     "lerobot": [],  # LeRobot's MetaworldEnv as it is: shadows, reflections, 4x multisampling
     "no-shadows": ["--no-shadows"],  # without shadows and reflections (the quickstart's)
     "flat": ["--no-shadows", "--no-multisampling"],  # and without anti-aliasing
-    # shadows only: no reflections, no anti-aliasing, a 2048-texel shadow map (MetaWorld's 4096 costs twice as
+    # shadows only: no reflections, no anti-aliasing, a 1024-texel shadow map (MetaWorld's 4096 costs 1.7x as
     # much a frame, and a 96 px frame barely shows the difference: time_renders.py)
     "shadows": ["--no-reflections", "--no-multisampling", f"--shadow-size={SHADOW_MAP}"],
 }

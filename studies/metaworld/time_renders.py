@@ -63,7 +63,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=40, help="timed frames per render, task and round")
     parser.add_argument("--rounds", type=int, default=3, help="turns each render takes, in rotating order")
     parser.add_argument("--renders", nargs="+", default=list(RENDERS), choices=list(RENDERS))
-    parser.add_argument("--shadow-sizes", nargs="*", type=int, default=[4096, 1024],
+    parser.add_argument("--shadow-sizes", nargs="*", type=int, default=[4096, 2048],
                         help="also time shadows only with these shadow maps (MetaWorld's own is 4096)")
     parser.add_argument("--one", nargs=2, metavar=("TASK", "FLAGS_JSON"), help=argparse.SUPPRESS)
     args = parser.parse_args()

@@ -599,7 +599,7 @@ def test_time_renders_prints_each_renders_cost(monkeypatch, capsys):
     assert all(ms > 0 for ms in timed["ms_per_frame"]["reach-v3"].values())
     assert timed["relative_to_flat"]["flat"] == 1.0 and timed["frames"] == 2
     assert timed["settings"]["shadows"] == {"shadows": True, "reflections": False, "multisampling": False,
-                                            "shadow_size": 2048}
+                                            "shadow_size": 1024}
     assert timed["settings"]["shadows@4096"]["shadow_size"] == 4096
 
 
@@ -680,6 +680,6 @@ def test_each_render_is_the_same_in_recording_and_evaluation(tmp_path, monkeypat
     assert summary["shadow_size"] == SHADOW_MAP and recorded_render(summary) == "shadows"
     assert recorded_render(rec.record(tmp_path / "flat", ["reach-v3"], 1, 32, 150, 0, verbose=False,
                                       **render_flags("flat"))) == "flat"
-    with pytest.raises(ValueError, match=r"shadow_size.*2048"):  # never continued with another shadow map
+    with pytest.raises(ValueError, match=r"shadow_size.*1024"):  # never continued with another shadow map
         rec.record(tmp_path / "more", ["reach-v3"], 2, 32, 150, 0, verbose=False, extend=tmp_path / "shadows",
                    **{**render_flags("shadows"), "shadow_size": None})
