@@ -19,7 +19,7 @@ Every other argument is `lerobot-eval`'s, and LeRobot's own evaluation loop runs
   `--observation-crop=TOP,LEFT,HEIGHT,WIDTH` keeps that window of the frame before the resize, as
   `record_metaworld_demos.py --crop` did.
 - `--no-shadows` renders without MuJoCo's shadows and reflections, as `record_metaworld_demos.py
-  --no-shadows` recorded (about 4x cheaper a frame on a CPU); `--no-multisampling` with it also without
+  --no-shadows` recorded (about 3x cheaper a frame on a CPU); `--no-multisampling` with it also without
   anti-aliasing (another ~2x), as `--no-multisampling` recorded; `--no-reflections` keeps the shadows and
   drops only the floor reflections (with `--no-multisampling`: the study's `--render shadows`), and
   `--shadow-size=N` draws the shadows from an N-texel map, as `--shadow-size` recorded.

@@ -2,7 +2,7 @@
 
 1. Record scripted-expert demonstrations of `button-press-topdown-v3` in LeRobot's own `MetaworldEnv`
    (`record_metaworld_demos.py`: its camera, the policy's resize, the env's instruction; rendered without
-   MuJoCo's shadows and reflections, ~4x cheaper a frame on a CPU).
+   MuJoCo's shadows and reflections, ~3x cheaper a frame on a CPU).
 2. Train a CPU-sized RT-1 (`configs/quickstart.json`) on them with LeRobot's `lerobot-train`.
 3. Evaluate the checkpoint with LeRobot's evaluation loop (`metaworld_eval.py`, rendered the same way) on
    episodes whose seeds no demonstration used.

@@ -86,7 +86,7 @@ def is_lerobot_render(shadows: bool, reflections: bool, multisampling: bool, sha
 
 
 def render_without_shadows(env: MetaworldEnv, multisampling: bool = True) -> None:
-    """``set_render`` without shadows and reflections (~4x less CPU a frame on 2 cores), and without
+    """``set_render`` without shadows and reflections (~3x less CPU a frame on 2 cores), and without
     anti-aliasing if ``multisampling=False`` (another ~2x)."""
     set_render(env, shadows=False, reflections=False, multisampling=multisampling)
 
@@ -365,7 +365,7 @@ def main() -> None:
     parser.add_argument("--max-steps", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-shadows", action="store_true",
-                        help="render without MuJoCo's shadows and reflections (~4x cheaper; evaluate the same way)")
+                        help="render without MuJoCo's shadows and reflections (~3x cheaper; evaluate the same way)")
     parser.add_argument("--no-reflections", action="store_true",
                         help="keep the shadows, render without floor reflections (--no-shadows turns off both)")
     parser.add_argument("--no-multisampling", action="store_true",
