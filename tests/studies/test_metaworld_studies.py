@@ -588,19 +588,36 @@ def test_pretrain_then_fine_tune_against_scratch(tmp_path, monkeypatch, capsys):
 
 
 def test_time_renders_prints_each_renders_cost(monkeypatch, capsys):
+    # each render is timed by a child process of its own (here run in this process, to spare CI their imports)
+    import contextlib
+    import io
+    import subprocess
+
     import time_renders
 
-    monkeypatch.setattr(sys, "argv", ["time_renders.py", "--tasks", "reach-v3", "--frames=2", "--rounds=1",
-                                      "--shadow-sizes", "4096"])
+    children = []
+
+    def child(cmd, **kwargs):
+        children.append(cmd)
+        with monkeypatch.context() as m, contextlib.redirect_stdout(io.StringIO()) as out:
+            m.setattr(sys, "argv", cmd[1:])
+            time_renders.main()
+        return subprocess.CompletedProcess(cmd, 0, stdout=out.getvalue(), stderr="")
+
+    monkeypatch.setattr(time_renders.subprocess, "run", child)
+    monkeypatch.setattr(sys, "argv", ["time_renders.py", "--tasks", "reach-v3", "--frames=2", "--rounds=2",
+                                      "--renders", "flat", "shadows", "--shadow-sizes", "4096"])
     capsys.readouterr()
     time_renders.main()
     timed = json.loads(capsys.readouterr().out.splitlines()[-1])
-    assert set(timed["ms_per_frame"]["reach-v3"]) == {"lerobot", "no-shadows", "flat", "shadows", "shadows@4096"}
+    assert [(c[0], c[1], c[2], c[3]) for c in children] == [(sys.executable, time_renders.__file__, "--one", "reach-v3")] * 6
+    renders = [json.loads(c[4]) for c in children]
+    assert [r["shadow_size"] for r in renders] == [None, 1024, 4096, 1024, 4096, None]  # each round in another order
+    assert set(timed["ms_per_frame"]["reach-v3"]) == {"flat", "shadows", "shadows@4096"}
     assert all(ms > 0 for ms in timed["ms_per_frame"]["reach-v3"].values())
-    assert timed["relative_to_flat"]["flat"] == 1.0 and timed["frames"] == 2
+    assert timed["relative_to_flat"]["flat"] == 1.0 and timed["frames"] == 2 and timed["rounds"] == 2
     assert timed["settings"]["shadows"] == {"shadows": True, "reflections": False, "multisampling": False,
                                             "shadow_size": 1024}
-    assert timed["settings"]["shadows@4096"]["shadow_size"] == 4096
 
 
 def test_an_arms_config_changes_reach_rt1s_training_and_the_identity(monkeypatch):
