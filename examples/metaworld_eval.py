@@ -37,7 +37,7 @@ from pathlib import Path
 from lerobot.envs.metaworld import MetaworldEnv
 
 sys.path.insert(0, str(Path(__file__).parent))
-from record_metaworld_demos import is_lerobot_render, resize, set_render  # noqa: E402
+from record_metaworld_demos import check_shadow_size, is_lerobot_render, resize, set_render  # noqa: E402
 from scheduling import quiet_torchcodec_warning
 
 ERROR = f"{Path(__file__).name}: error: "  # a command-line error is this one line
@@ -123,8 +123,10 @@ def main(argv: list[str]) -> None:
     if not multisampling and shadows and reflections:
         raise SystemExit(f"{ERROR}--no-multisampling goes with --no-shadows or --no-reflections (as "
                          "record_metaworld_demos.py records)")
-    if options["--shadow-size"] is not None and not shadows:
-        raise SystemExit(f"{ERROR}--shadow-size goes with shadows on (not with --no-shadows)")
+    try:
+        check_shadow_size(shadows, options["--shadow-size"])
+    except ValueError as error:
+        raise SystemExit(f"{ERROR}--shadow-size: {error}") from None
     patch_metaworld_env(options["--max-episode-steps"], options["--observation-size"], crop, shadows, multisampling,
                         reflections, options["--shadow-size"])
     from lerobot.scripts.lerobot_eval import main as lerobot_eval

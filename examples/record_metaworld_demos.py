@@ -68,8 +68,7 @@ def set_render(env: MetaworldEnv, shadows: bool = True, reflections: bool = True
     frame. ``shadow_size``: the shadow map's side in texels (None: the model's, MetaWorld's 4096); 1024 costs
     0.6x as much a frame with shadows, and a 96 px frame barely shows it (``time_renders.py``).
     Recording and evaluation must then both render this way."""
-    if shadow_size is not None and (shadow_size < 1 or not shadows):
-        raise ValueError(f"shadow_size {shadow_size}: a positive shadow map size, and only with shadows on")
+    check_shadow_size(shadows, shadow_size)
     env._ensure_env()
     if not multisampling:
         env._env.model.vis.quality.offsamples = 0
@@ -78,6 +77,12 @@ def set_render(env: MetaworldEnv, shadows: bool = True, reflections: bool = True
     scene = env._env.mujoco_renderer._get_viewer("rgb_array").scn
     scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(shadows)
     scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(reflections)
+
+
+def check_shadow_size(shadows: bool, shadow_size: int | None) -> None:
+    """A ``ValueError`` unless ``shadow_size`` is None or a positive size with the shadows on."""
+    if shadow_size is not None and (shadow_size < 1 or not shadows):
+        raise ValueError(f"shadow_size {shadow_size}: a positive shadow map size, and only with shadows on")
 
 
 def is_lerobot_render(shadows: bool, reflections: bool, multisampling: bool, shadow_size: int | None = None) -> bool:
@@ -206,9 +211,9 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
     ``snapshot_dir(root)``; a recording that stopped (``root`` without ``recording_summary.json``) is
     continued from its last snapshot by the same call, with the same episodes and seeds as if it had
     not stopped. The snapshot is removed once ``root`` is finished. ``shadows``, ``reflections`` (None: as
-    ``shadows``), ``multisampling`` and ``shadow_size`` say how every frame is rendered (``set_render``). ``action_noise`` > 0
-    executes the expert's action with ``ActionNoise(action_noise, noise_hold)`` and stores the clean one, so
-    the kept (successful) episodes show the expert recovering from the drift.
+    ``shadows``), ``multisampling`` and ``shadow_size`` say how every frame is rendered (``set_render``).
+    ``action_noise`` > 0 executes the expert's action with ``ActionNoise(action_noise, noise_hold)`` and stores
+    the clean one, so the kept (successful) episodes show the expert recovering from the drift.
 
     A task whose expert fails more than ``max_failures`` attempts (None: three times the episodes asked for,
     within the task's 1000 seeds) stops the recording with an error naming the task, as an expert that cannot
@@ -216,8 +221,7 @@ def record(root: Path, tasks: list[str], episodes: int | dict[str, int], size: i
     """
     reflections = shadows if reflections is None else reflections
     noise = (float(action_noise), int(noise_hold))
-    if shadow_size is not None and (shadow_size < 1 or not shadows):
-        raise ValueError(f"shadow_size {shadow_size}: a positive shadow map size, and only with shadows on")
+    check_shadow_size(shadows, shadow_size)  # before anything is written
     counts = episodes if isinstance(episodes, dict) else dict.fromkeys(tasks, episodes)
     if sorted(counts) != sorted(tasks):
         raise ValueError(f"episode counts are for {sorted(counts)}, the tasks are {sorted(tasks)}")
@@ -379,7 +383,8 @@ def main() -> None:
                              "the clean action is stored (DART)")
     parser.add_argument("--noise-hold", type=int, default=4, help="steps each noise draw is held")
     parser.add_argument("--max-failures", type=int,
-                        help="failed expert attempts a task may have before the recording stops (default: 3x --episodes)")
+                        help="failed expert attempts a task may have before the recording stops "
+                             "(default: 3x --episodes)")
     args = parser.parse_args()
     if args.no_multisampling and not (args.no_shadows or args.no_reflections):
         parser.exit(2, f"{parser.prog}: error: --no-multisampling goes with --no-shadows or --no-reflections\n")

@@ -7,11 +7,10 @@ from typing import Any
 import torch
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import FeatureType
+from lerobot.optim.schedulers import LRSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_rt1.cpu_features import cpu_has_fast_bfloat16, say_amp_falls_back_to_float32
-from lerobot.optim.schedulers import LRSchedulerConfig
-
 from lerobot_rt1.optim import RT1AdamConfig, RT1CosineDecayConfig
 
 # The allowed values of the string fields (the modules that implement them check them too).
@@ -287,7 +286,8 @@ class RT1Config(PreTrainedConfig):
         ):
             if value not in allowed:
                 raise ValueError(f"`{name}` must be one of {allowed}, got {value!r}.")
-        if self.scheduler_warmup_steps < 0 or (self.scheduler_decay_steps is not None and self.scheduler_decay_steps < 1):
+        decay = self.scheduler_decay_steps
+        if self.scheduler_warmup_steps < 0 or (decay is not None and decay < 1):
             raise ValueError(f"`scheduler_warmup_steps` must be >= 0 and `scheduler_decay_steps` >= 1 or None, got "
                              f"{self.scheduler_warmup_steps} and {self.scheduler_decay_steps}.")
         if not 0.0 <= self.scheduler_final_lr_ratio <= 1.0:
@@ -351,12 +351,12 @@ class RT1Config(PreTrainedConfig):
 
     def get_scheduler_preset(self) -> LRSchedulerConfig | None:
         """None (a constant rate, as RT-1 trains) unless ``optimizer_schedule`` or a warm-up asks for one."""
-        if self.optimizer_schedule == "constant" and self.scheduler_warmup_steps == 0:
+        constant = self.optimizer_schedule == "constant"
+        if constant and self.scheduler_warmup_steps == 0:
             return None
-        constant = self.optimizer_schedule == "constant"  # a warm-up, then the rate held (no decay)
         return RT1CosineDecayConfig(num_warmup_steps=self.scheduler_warmup_steps,
                                     num_decay_steps=None if constant else self.scheduler_decay_steps,
-                                    final_lr_ratio=1.0 if constant else self.scheduler_final_lr_ratio)
+                                    final_lr_ratio=1.0 if constant else self.scheduler_final_lr_ratio)  # 1.0: held
 
     def validate_features(self) -> None:
         if not self.image_features:

@@ -125,7 +125,8 @@ def test_learning_rate_schedules():
             scheduler.step()
         return out
 
-    cosine = dict(optimizer_lr=1e-3, optimizer_schedule="cosine", scheduler_warmup_steps=2, scheduler_final_lr_ratio=0.1)
+    cosine = dict(optimizer_lr=1e-3, optimizer_schedule="cosine", scheduler_warmup_steps=2,
+                  scheduler_final_lr_ratio=0.1)
     expected = [1e-3 * f for f in (0.5, 1.0, 1.0, 0.1 + 0.45 * (1 + math.cos(math.pi / 4)), 0.55,
                                    0.1 + 0.45 * (1 - math.cos(math.pi / 4)), 0.1, 0.1)]
     fixed = tiny_config(**cosine, scheduler_decay_steps=4)

@@ -610,7 +610,8 @@ def test_time_renders_prints_each_renders_cost(monkeypatch, capsys):
     capsys.readouterr()
     time_renders.main()
     timed = json.loads(capsys.readouterr().out.splitlines()[-1])
-    assert [(c[0], c[1], c[2], c[3]) for c in children] == [(sys.executable, time_renders.__file__, "--one", "reach-v3")] * 6
+    one = (sys.executable, time_renders.__file__, "--one", "reach-v3")
+    assert [tuple(c[:4]) for c in children] == [one] * 6
     renders = [json.loads(c[4]) for c in children]
     assert [r["shadow_size"] for r in renders] == [None, 1024, 4096, 1024, 4096, None]  # each round in another order
     assert set(timed["ms_per_frame"]["reach-v3"]) == {"flat", "shadows", "shadows@4096"}
