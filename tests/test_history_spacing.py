@@ -70,7 +70,9 @@ def test_every_tick_acts_from_the_spaced_window_encoding_each_frame_once():
         window = spaced_window(frames, tick, stride, length)
         with torch.no_grad():
             reference = policy.model.encode_frames([window], instruction)
-        torch.testing.assert_close(policy.history.tokens, reference, rtol=1e-4, atol=1e-4)
+        # (one frame at a time against a window in one batch: the kernels round differently, by up to
+        # ~2e-4 on an AVX-512 host; a wrong frame in the history is off by more than 1e-2, checked above)
+        torch.testing.assert_close(policy.history.tokens, reference, rtol=1e-3, atol=1e-3)
         assert torch.equal(tokens, policy.predict_action_chunk({CAM: window, OBS_INSTRUCTION: instruction})[:, 0])
     # one encoder pass per tick for the streamed frame (never a frame twice), plus the two references' passes
     assert calls[0] == ticks + 2 * ticks
@@ -95,9 +97,8 @@ def test_hold_runs_the_model_every_stride_ticks_and_repeats_its_action():
             assert torch.equal(actions[tick], policy.predict_action_chunk(window)[:, 0])
     with torch.no_grad():
         reference = policy.model.encode_frames([spaced_window(frames, 12, stride, length)], instruction)
-    # (one frame at a time against a window in one batch: the kernels round differently, by ~1e-4 here;
-    # a wrong frame in the history is off by far more)
-    torch.testing.assert_close(policy.history.tokens, reference, rtol=1e-3, atol=1e-4)
+    # (one frame at a time against a window in one batch: the kernels round differently, see above)
+    torch.testing.assert_close(policy.history.tokens, reference, rtol=1e-3, atol=1e-3)
     policy.reset()  # a new episode acts at its first tick
     policy.select_action({CAM: frames[1], OBS_INSTRUCTION: instruction})
     acting = len(range(0, ticks, stride))
