@@ -967,7 +967,8 @@ def keep_reported(results: dict, previous: dict) -> None:
                     if k in previous})
 
 
-def main() -> None:
+def study_parser() -> argparse.ArgumentParser:
+    """The study's command line (also what ``round2.py`` checks its arms' commands against)."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=REPO / "outputs/metaworld_mt10", help="datasets, runs, evaluations")
     parser.add_argument("--results", type=Path, default=Path(__file__).parent / "results/mt10", help="tables and plots")
@@ -1046,7 +1047,11 @@ def main() -> None:
     parser.add_argument("--scaling-only", action="store_true",
                         help="run only the data-scaling stage (it records its own demonstrations) and add it to "
                              "the study's existing --results/results.json")
-    args = parser.parse_args()
+    return parser
+
+
+def main() -> None:
+    args = study_parser().parse_args()
 
     from lerobot.envs.metaworld import TASK_DESCRIPTIONS
     from record_metaworld_demos import episode_counts, record

@@ -1,0 +1,230 @@
+"""MT50, round 2: the recipe chosen by ablation on 16 tasks, one arm at a time (``results/mt50/round2/``).
+
+    MUJOCO_GL=egl HF_HUB_OFFLINE=1 python studies/metaworld/round2.py     # every arm, stage by stage
+    python studies/metaworld/round2.py --table-only                       # only rewrite the arms table
+
+Each arm is ``metaworld_multitask.py`` with the common part (``COMMON``) and the arm's flags (``ARMS``), cached
+under ``--cache``/ARM and run one stage at a time (record, train, eval). Every stage is resumable, and a
+finished one is not redone, so the same command continues wherever a run stopped. The arms table
+(``arms.md``, ``arms.json``) is rewritten after every stage, from the arms' own ``results.json``.
+
+The verdict on an arm, against ``base``: it **pays** when its mean success over the 16 tasks beats base's by
+more than the noise floor and the paired episodes (same task, same seed) favour it in a two-sided sign test
+(p < 0.05). It **hurts** when the same holds the other way, and otherwise there is **no clear change**. The
+noise floor is how far round 1's two runs of one command differ on these 16 tasks (``ROUND1``): one training
+run per arm cannot resolve less. ``size128`` runs only after ``crop`` pays, unless ``--arms`` names it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from metaworld_multitask import EXAMPLES, REPO, study_parser  # noqa: E402
+
+sys.path.insert(0, str(EXAMPLES))
+from lerobot_outputs import cli  # noqa: E402
+
+GROUPS = {  # the subset: the 11 hard and very-hard tasks, and five medium tasks whose expert grasps
+    "hard": ["assembly-v3", "hand-insert-v3", "pick-out-of-hole-v3", "pick-place-v3", "push-v3", "push-back-v3"],
+    "very_hard": ["shelf-place-v3", "disassemble-v3", "stick-pull-v3", "stick-push-v3", "pick-place-wall-v3"],
+    "medium (5 of 11)": ["basketball-v3", "bin-picking-v3", "coffee-pull-v3", "peg-insert-side-v3", "sweep-v3"],
+}
+SUBSET = [t for members in GROUPS.values() for t in members]
+COMMON = ["--config", str(REPO / "configs/metaworld_mt50.json"), "--episodes", "50", "--record-max-steps", "500",
+          "--eval-max-steps", "500", "--eval-first-seed", "100000", "--eval-episodes", "20", "--steps", "10000",
+          "--policies", "rt1", "--eval-jobs", "2", "--act-check", "assembly-v3"]
+ARMS = {  # name -> (what changes, its flags on top of COMMON, whose recording it trains on)
+    "base": ("round 1's recipe (`--render flat`)", ["--render", "flat"], "base"),
+    "shadows": ("shadows on (1024-texel map; reflections and multisampling off)", ["--render", "shadows"], "shadows"),
+    "noise": ("DART: held Gaussian noise on the executed commands while recording",
+              ["--render", "flat", "--record-noise", "0.1", "--record-noise-hold", "4"], "noise"),
+    "history": ("4 frames, 2 steps apart", ["--render", "flat", "--rt1-arg=--policy.n_obs_steps=4",
+                                            "--rt1-arg=--policy.history_stride=2"], "base"),
+    "state": ('"RT-1 + state": the robot state as a token', ["--render", "flat", "--rt1-arg=--policy.use_state=true"],
+              "base"),
+    "crop": ("the workspace cropped before the resize (1.38x its pixels)",
+             ["--render", "flat", "--crop", "105", "120", "348", "348"], "crop"),
+    "size128": ("128x128 frames (1.78x the pixels)", ["--render", "flat", "--size", "128"], "size128"),
+}
+AFTER = {"size128": "crop"}  # an arm that runs only once the other one pays
+STAGES = ["record", "train", "eval"]
+ROUND1 = [Path(__file__).parent / "results/mt50/results.json", Path(__file__).parent / "results/mt50/run2/results.json"]
+SIGNIFICANT = 0.05
+
+
+def arm_command(arm: str, cache: Path, results: Path, until: str, common: list[str] = COMMON) -> list[str]:
+    """``metaworld_multitask.py``'s arguments for one stage of ``arm``."""
+    _, flags, recording = ARMS[arm]
+    extend = [] if recording == arm else ["--extend-recording", str(cache / recording / "dataset")]
+    return ["--tasks", *SUBSET, "--out", str(cache / arm), "--results", str(results / arm), *common, *flags,
+            *extend, "--until", until]
+
+
+def sign_test(wins: int, losses: int) -> float:
+    """Two-sided exact sign test of ``wins`` against ``losses`` (ties left out): the probability, with either
+    side equally likely, of a split at least this uneven."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, k) for k in range(min(wins, losses) + 1)) / 2**n
+    return min(1.0, 2 * tail)
+
+
+def subset_evals(results: dict) -> dict | None:
+    """RT-1's evaluation of every subset task ({task: entry}) in a study's results, or None before it is done."""
+    evals = results.get("policies", {}).get("rt1", {}).get("eval", {}).get("default", {})
+    return evals if all(t in evals for t in SUBSET) else None
+
+
+def mean(values: list[float]) -> float:
+    return sum(values) / len(values)
+
+
+def noise_floor(paths: list[Path] = ROUND1) -> float:
+    """How far round 1's two runs of one command differ in mean success over the subset (10 seeds a task)."""
+    means = []
+    for path in paths:
+        evals = subset_evals(json.loads(path.read_text()))
+        if evals is None:
+            raise SystemExit(f"round2.py: error: {path} lacks RT-1's evaluation of a subset task")
+        means.append(mean([evals[t]["success"] for t in SUBSET]))
+    return abs(means[0] - means[1])
+
+
+def score_arm(evals: dict, base: dict | None, floor: float) -> dict:
+    """An arm's means (subset, each group, each task) and, beside ``base``'s evaluation, its paired episodes,
+    sign test and verdict."""
+    row = {"mean": mean([evals[t]["success"] for t in SUBSET]),
+           "groups": {g: mean([evals[t]["success"] for t in members]) for g, members in GROUPS.items()},
+           "tasks": {t: evals[t]["success"] for t in SUBSET}, "episodes": sum(evals[t]["episodes"] for t in SUBSET)}
+    if base is None:
+        return row
+    wins = losses = 0
+    for task in SUBSET:
+        if evals[task]["seeds"] != base[task]["seeds"]:
+            raise SystemExit(f"round2.py: error: {task} was evaluated on seeds {evals[task]['seeds'][:3]}... in one "
+                             f"arm and {base[task]['seeds'][:3]}... in base: the arms must share the seeds")
+        for ours, theirs in zip(evals[task]["successes"], base[task]["successes"], strict=True):
+            wins += ours and not theirs
+            losses += theirs and not ours
+    change = row["mean"] - mean([base[t]["success"] for t in SUBSET])
+    p = sign_test(wins, losses)
+    verdict = "no clear change"
+    if abs(change) > floor and p < SIGNIFICANT:
+        verdict = "pays" if change > 0 else "hurts"
+    return {**row, "change": change, "won": wins, "lost": losses, "p": p, "verdict": verdict}
+
+
+def arm_cost(results: dict) -> dict:
+    """Hours of the arm's recording (0 for one copied from another arm), training and evaluations (summed)."""
+    recording = results.get("recording", {})
+    own = recording.get("wall_s", 0.0) - recording.get("extends", {}).get("wall_s", 0.0)
+    evals = results.get("policies", {}).get("rt1", {}).get("eval", {}).get("default", {})
+    return {"record_h": own / 3600, "train_h": results.get("wall_s", {}).get("train", {}).get("rt1", 0.0) / 3600,
+            "eval_h": sum(e.get("wall_s", 0.0) for e in evals.values()) / 3600}
+
+
+def arms_table(results_dir: Path, floor: float) -> dict:
+    """Every arm's row, from ``results_dir``/ARM/results.json where it exists; pending arms say which stage."""
+    arms, base = {}, None
+    for arm in ARMS:
+        path = results_dir / arm / "results.json"
+        if not path.exists():
+            continue
+        results = json.loads(path.read_text())
+        evals = subset_evals(results)
+        done = "eval" if evals else "train" if results.get("policies", {}).get("rt1") else "record"
+        row = {"stage_done": done, "cost": arm_cost(results)}
+        if evals:
+            row.update(score_arm(evals, base if arm != "base" else None, floor))
+            if arm == "base":
+                base = evals
+        arms[arm] = row
+    return {"noise_floor": floor, "significance": SIGNIFICANT, "tasks": SUBSET, "arms": arms}
+
+
+def pct(x: float) -> str:
+    return f"{100 * x:.1f}"
+
+
+def write_table(table: dict, results_dir: Path) -> None:
+    results_dir.mkdir(parents=True, exist_ok=True)
+    (results_dir / "arms.json").write_text(json.dumps(table, indent=1))
+    arms = table["arms"]
+    lines = ["# MT50 round 2: the arms", "",
+             f"RT-1 on 16 tasks, 10,000 steps, each arm evaluated on 20 unseen seeds a task (the same seeds in every "
+             f"arm). Verdict against `base`: the 16-task mean moves by more than {pct(table['noise_floor'])} points "
+             f"(round 1's two runs of one command, on these tasks) and the paired episodes favour it in a sign test "
+             f"(p < {table['significance']}).", "",
+             "| arm | what changes | 16 tasks | " + " | ".join(GROUPS) + " | vs base | episodes won / lost | p "
+             "| verdict | record / train / eval (h) |",
+             "|---|---|---|" + "---|" * len(GROUPS) + "---|---|---|---|---|"]
+    for arm, row in arms.items():
+        cost = " / ".join(f"{row['cost'][k]:.1f}" for k in ("record_h", "train_h", "eval_h"))
+        if "mean" not in row:
+            lines.append(f"| `{arm}` | {ARMS[arm][0]} | {row['stage_done']} done | " + "| " * len(GROUPS)
+                         + f"| | | | {cost} |")
+            continue
+        groups = " | ".join(pct(row["groups"][g]) for g in GROUPS)
+        if "change" in row:
+            versus = (f"{100 * row['change']:+.1f} | {row['won']} / {row['lost']} | {row['p']:.3f} | "
+                      f"**{row['verdict']}**")
+        else:
+            versus = "- | - | - | the reference" if arm == "base" else "- | - | - | base not evaluated yet"
+        lines.append(f"| `{arm}` | {ARMS[arm][0]} | {pct(row['mean'])} | {groups} | {versus} | {cost} |")
+    scored = [arm for arm, row in arms.items() if "tasks" in row]
+    if scored:
+        lines += ["", "Success by task (%):", "", "| task | " + " | ".join(f"`{a}`" for a in scored) + " |",
+                  "|---|" + "---|" * len(scored)]
+        lines += [f"| {t} | " + " | ".join(pct(arms[a]["tasks"][t]) for a in scored) + " |" for t in SUBSET]
+    (results_dir / "arms.md").write_text("\n".join(lines) + "\n")
+
+
+def waits(arm: str, asked: list[str] | None, table: dict) -> str | None:
+    """Why ``arm`` does not run now (its condition in ``AFTER`` does not hold yet), or None; an arm named in
+    ``--arms`` always runs."""
+    if arm not in AFTER or asked:
+        return None
+    verdict = table["arms"].get(AFTER[arm], {}).get("verdict")
+    return None if verdict == "pays" else f"{arm} runs once {AFTER[arm]} pays ({AFTER[arm]}: {verdict or 'not scored'})"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--arms", nargs="+", choices=list(ARMS), help="the arms to run (default: all, in order)")
+    parser.add_argument("--until", choices=STAGES, default="eval", help="the last stage of each arm")
+    parser.add_argument("--cache", type=Path, default=Path.home() / ".cache/lerobot_rt1/mt50_round2")
+    parser.add_argument("--results", type=Path, default=Path(__file__).parent / "results/mt50/round2")
+    parser.add_argument("--table-only", action="store_true", help="rewrite the arms table and stop")
+    parser.add_argument("--print-only", action="store_true", help="print the arms' commands and stop")
+    args = parser.parse_args()
+
+    floor = noise_floor()
+    table = arms_table(args.results, floor)
+    write_table(table, args.results)
+    if args.table_only:
+        return
+    script = str(Path(__file__).parent / "metaworld_multitask.py")
+    for arm in [a for a in ARMS if a in (args.arms or ARMS)]:
+        reason = waits(arm, args.arms, table)
+        if reason:
+            print(reason, flush=True)
+            continue
+        for stage in STAGES[: STAGES.index(args.until) + 1]:
+            command = arm_command(arm, args.cache, args.results, stage)
+            study_parser().parse_args(command)  # a bad arm fails here, before anything runs
+            if args.print_only:
+                print("python " + script + " " + " ".join(command), flush=True)
+                continue
+            (args.cache / arm).mkdir(parents=True, exist_ok=True)
+            cli("python", script, *command, log=args.cache / arm / f"{stage}.log", echo=True)
+            table = arms_table(args.results, floor)
+            write_table(table, args.results)
+
+if __name__ == "__main__":
+    main()

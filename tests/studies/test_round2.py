@@ -1,0 +1,123 @@
+"""MT50 round 2's chain of arms (``studies/metaworld/round2.py``): each arm's commands, and the arms table."""
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parents[2] / "studies/metaworld"))
+import round2  # noqa: E402
+from metaworld_multitask import study_parser  # noqa: E402
+
+SEEDS = list(range(100_000, 100_020))
+
+
+def test_the_subset_is_the_hard_groups_and_five_medium_grasping_tasks():
+    from lerobot.envs.metaworld import DIFFICULTY_TO_TASKS
+
+    assert round2.GROUPS["hard"] == DIFFICULTY_TO_TASKS["hard"]
+    assert round2.GROUPS["very_hard"] == DIFFICULTY_TO_TASKS["very_hard"]
+    assert set(round2.GROUPS["medium (5 of 11)"]) < set(DIFFICULTY_TO_TASKS["medium"])
+    assert len(round2.SUBSET) == len(set(round2.SUBSET)) == 16
+
+
+def test_each_arm_changes_only_its_own_part_of_the_study(tmp_path):
+    parsed = {arm: {stage: study_parser().parse_args(round2.arm_command(arm, tmp_path / "c", tmp_path / "r", stage))
+                    for stage in round2.STAGES} for arm in round2.ARMS}
+    base = parsed["base"]["eval"]
+    for arm, stages in parsed.items():
+        assert [a.until for a in stages.values()] == round2.STAGES
+        args = stages["record"]
+        assert args.tasks == round2.SUBSET and args.out == tmp_path / "c" / arm and args.results == tmp_path / "r" / arm
+        assert (args.steps, args.eval_episodes, args.eval_first_seed, args.eval_max_steps) == (10_000, 20, 100_000, 500)
+        assert (args.episodes, args.record_max_steps, args.policies, args.seed) == (50, 500, ["rt1"], 1000)
+        changed = {k for k, v in vars(args).items() if k not in ("out", "results", "until") and v != vars(base)[k]}
+        assert changed == {"base": set(), "shadows": {"render"}, "noise": {"record_noise"},
+                           "history": {"rt1_args", "extend_recording"}, "state": {"rt1_args", "extend_recording"},
+                           "crop": {"crop"}, "size128": {"size"}}[arm], arm
+    assert parsed["shadows"]["eval"].render == "shadows" and base.render == "flat"
+    assert (parsed["noise"]["eval"].record_noise, parsed["noise"]["eval"].record_noise_hold) == (0.1, 4)
+    assert parsed["history"]["eval"].rt1_args == ["--policy.n_obs_steps=4", "--policy.history_stride=2"]
+    assert parsed["state"]["eval"].rt1_args == ["--policy.use_state=true"]
+    for arm in ("history", "state"):  # trained on a copy of base's recording
+        assert parsed[arm]["record"].extend_recording == tmp_path / "c/base/dataset"
+    assert parsed["crop"]["eval"].crop == [105, 120, 348, 348] and parsed["size128"]["eval"].size == 128
+
+
+def test_sign_test():
+    assert round2.sign_test(0, 0) == 1.0 and round2.sign_test(5, 5) == 1.0
+    assert round2.sign_test(10, 0) == round2.sign_test(0, 10) == pytest.approx(2 / 1024)
+    assert round2.sign_test(8, 2) == pytest.approx(2 * (1 + 10 + 45) / 1024)
+
+
+def study_results(successes: dict[str, list[bool]], train_s: float = 7200.0, extends: bool = False) -> dict:
+    recording = {"wall_s": 2700.0, **({"extends": {"wall_s": 2700.0}} if extends else {})}
+    evals = {t: {"success": sum(s) / len(s), "episodes": len(s), "seeds": SEEDS[: len(s)], "successes": s,
+                 "wall_s": 180.0} for t, s in successes.items()}
+    return {"recording": recording, "wall_s": {"train": {"rt1": train_s}},
+            "policies": {"rt1": {"eval": {"default": evals}}}}
+
+
+def write(results_dir: Path, arm: str, results: dict) -> None:
+    (results_dir / arm).mkdir(parents=True)
+    (results_dir / arm / "results.json").write_text(json.dumps(results))
+
+
+def test_arms_table_scores_each_arm_against_base(tmp_path):
+    half = [True] * 10 + [False] * 10
+    write(tmp_path, "base", study_results({t: half for t in round2.SUBSET}))
+    # shadows: 4 more successes in every task (+20 points, 64 episodes won, none lost)
+    write(tmp_path, "shadows", study_results({t: [True] * 14 + [False] * 6 for t in round2.SUBSET}))
+    # noise: the same mean, other episodes (wins and losses balance)
+    write(tmp_path, "noise", study_results({t: [False] * 10 + [True] * 10 for t in round2.SUBSET}))
+    # history: +5 points beside a floor of 10: not resolved, however one-sided
+    write(tmp_path, "history", study_results({t: [True] * 11 + [False] * 9 for t in round2.SUBSET}, extends=True))
+    write(tmp_path, "crop", study_results({t: [True] * 4 + [False] * 16 for t in round2.SUBSET}))  # -30 points
+    write(tmp_path, "state", {"recording": {"wall_s": 5.0}, "wall_s": {"train": {}}, "policies": {}})  # recorded only
+    table = round2.arms_table(tmp_path, floor=0.1)
+    arms = table["arms"]
+    assert "change" not in arms["base"] and arms["base"]["mean"] == 0.5
+    assert (arms["shadows"]["won"], arms["shadows"]["lost"], arms["shadows"]["verdict"]) == (64, 0, "pays")
+    assert arms["shadows"]["change"] == pytest.approx(0.2) and arms["shadows"]["p"] < 1e-15
+    assert (arms["noise"]["won"], arms["noise"]["lost"], arms["noise"]["verdict"]) == (160, 160, "no clear change")
+    assert arms["history"]["p"] < 0.05 and arms["history"]["verdict"] == "no clear change"  # within the floor
+    assert arms["history"]["cost"]["record_h"] == 0  # a copy of base's recording costs nothing
+    assert arms["crop"]["verdict"] == "hurts" and arms["crop"]["groups"]["hard"] == pytest.approx(0.2)
+    assert arms["state"] == {"stage_done": "record", "cost": {"record_h": 5 / 3600, "train_h": 0.0, "eval_h": 0.0}}
+    assert arms["shadows"]["cost"] == {"record_h": 0.75, "train_h": 2.0, "eval_h": 0.8}
+    assert round2.waits("size128", None, table) == "size128 runs once crop pays (crop: hurts)"
+    assert round2.waits("size128", ["size128"], table) is None and round2.waits("noise", None, table) is None
+    round2.write_table(table, tmp_path)
+    md = (tmp_path / "arms.md").read_text()
+    assert "more than 10.0 points" in md
+    assert "| `shadows` | shadows on" in md
+    assert "| 70.0 | 70.0 | 70.0 | 70.0 | +20.0 | 64 / 0 | 0.000 | **pays** |" in md
+    assert "| `state` |" in md and "record done" in md and "**hurts**" in md
+    assert "| assembly-v3 | 50.0 | 70.0 | 50.0 | 55.0 | 20.0 |" in md  # by task: base, shadows, noise, history, crop
+    assert json.loads((tmp_path / "arms.json").read_text()) == json.loads(json.dumps(table))
+
+
+def test_arms_must_share_the_evaluation_seeds(tmp_path):
+    write(tmp_path, "base", study_results({t: [True, False] for t in round2.SUBSET}))
+    shifted = study_results({t: [True, False] for t in round2.SUBSET})
+    shifted["policies"]["rt1"]["eval"]["default"]["sweep-v3"]["seeds"] = [5, 6]
+    write(tmp_path, "shadows", shifted)
+    with pytest.raises(SystemExit, match="sweep-v3 was evaluated on seeds"):
+        round2.arms_table(tmp_path, floor=0.0)
+
+
+def test_the_noise_floor_is_round_ones_two_runs_on_the_subset():
+    runs = [json.loads(p.read_text())["policies"]["rt1"]["eval"]["default"] for p in round2.ROUND1]
+    means = [sum(r[t]["success"] for t in round2.SUBSET) / 16 for r in runs]
+    assert round2.noise_floor() == pytest.approx(abs(means[0] - means[1])) and 0 < round2.noise_floor() < 0.2
+
+
+def test_print_only_lists_every_stage_and_waits_for_crop(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["round2.py", "--print-only", f"--cache={tmp_path / 'c'}",
+                                      f"--results={tmp_path / 'r'}"])
+    round2.main()
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 3 * 6 + 1 and lines[-1] == "size128 runs once crop pays (crop: not scored)"
+    assert all(line.endswith(f"--until {stage}") for line, stage in zip(lines[:-1], round2.STAGES * 6, strict=True))
+    assert (tmp_path / "r/arms.md").exists() and not (tmp_path / "c").exists()  # nothing ran
