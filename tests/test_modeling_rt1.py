@@ -105,7 +105,8 @@ def test_select_action_matches_recomputing_the_window(kw):
         # The streamed token history equals the encoder run on the whole window.
         with torch.no_grad():
             full = policy.model.encode_frames([window[CAM]], instruction, window["observation.state"])
-        torch.testing.assert_close(policy.history.tokens, full)
+        # (frame by frame against one batch: the kernels may round differently on another CPU)
+        torch.testing.assert_close(policy.history.tokens, full, rtol=1e-4, atol=1e-4)
 
 
 def test_loss_is_masked_by_action_is_pad():
