@@ -57,11 +57,11 @@ ROUND1 = [Path(__file__).parent / "results/mt50/results.json", Path(__file__).pa
 SIGNIFICANT = 0.05
 
 
-def arm_command(arm: str, cache: Path, results: Path, until: str, common: list[str] = COMMON) -> list[str]:
+def arm_command(arm: str, cache: Path, results: Path, until: str) -> list[str]:
     """``metaworld_multitask.py``'s arguments for one stage of ``arm``."""
     _, flags, recording = ARMS[arm]
     extend = [] if recording == arm else ["--extend-recording", str(cache / recording / "dataset")]
-    return ["--tasks", *SUBSET, "--out", str(cache / arm), "--results", str(results / arm), *common, *flags,
+    return ["--tasks", *SUBSET, "--out", str(cache / arm), "--results", str(results / arm), *COMMON, *flags,
             *extend, "--until", until]
 
 
