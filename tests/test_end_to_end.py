@@ -300,6 +300,70 @@ def test_aloha_eval_batched(tmp_path):
 # tests/studies/test_metaworld_studies.py::test_metaworld_multitask_smoke.
 
 
+def run_ranks(proc, psutil, limit_s: float = 600, teardown_s: float = 120) -> tuple[str, bool]:
+    """The output of torchrun ``proc``, and whether a rank hung after LeRobot's "End of training": then, after
+    ``teardown_s``, each rank prints its stacks (SIGUSR1) and is killed. A run that is not over in ``limit_s``
+    fails the test."""
+    import signal
+    import threading
+    import time
+
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+    reader.start()
+    start, ended_at = time.monotonic(), None
+
+    def ranks():
+        try:
+            return psutil.Process(proc.pid).children(recursive=True)
+        except psutil.NoSuchProcess:
+            return []
+
+    def kill(processes):
+        for process in processes:
+            try:
+                process.kill()
+            except psutil.NoSuchProcess:
+                pass
+
+    while proc.poll() is None:
+        time.sleep(1)
+        if ended_at is None and any("End of training" in line for line in lines):
+            ended_at = time.monotonic()
+        if ended_at is not None and time.monotonic() - ended_at > teardown_s:
+            for rank in ranks():
+                rank.send_signal(signal.SIGUSR1)
+            time.sleep(3)
+            kill([*ranks(), psutil.Process(proc.pid)])
+            proc.wait()
+            reader.join(10)
+            return "".join(lines), True
+        if time.monotonic() - start > limit_s:
+            kill([*ranks(), psutil.Process(proc.pid)])  # torchrun starts each rank in a session of its own
+            proc.wait()
+            reader.join(10)
+            raise AssertionError(f"torchrun did not finish in {limit_s} s:\n{''.join(lines)[-5000:]}")
+    reader.join(10)
+    return "".join(lines), False
+
+
+@pytest.mark.parametrize("hangs_in", ["destroy_process_group", "somewhere_else"])
+def test_a_rank_hanging_after_training_shows_where(hangs_in):
+    # a launcher whose one rank prints LeRobot's last line, then never returns from `hangs_in`
+    import subprocess
+
+    import psutil
+
+    rank = (f"import faulthandler, signal, time\nfaulthandler.register(signal.SIGUSR1, all_threads=True)\n"
+            f"def {hangs_in}():\n    while True: time.sleep(0.1)\nprint('End of training', flush=True)\n{hangs_in}()")
+    launcher = f"import subprocess, sys; sys.exit(subprocess.call([sys.executable, '-c', {rank!r}]))"
+    proc = subprocess.Popen([sys.executable, "-c", launcher], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    out, teardown_hang = run_ranks(proc, psutil, limit_s=60, teardown_s=1)
+    assert teardown_hang and f"in {hangs_in}" in out and "End of training" in out
+    assert proc.poll() is not None
+
+
 @pytest.mark.serial  # two ranks plus another test's load on two cores have stalled a step for minutes
 def test_ddp_two_processes(tmp_path):
     """LeRobot's multi-process path (Accelerate over torch.distributed DDP), as two CPU processes with gloo.
@@ -322,18 +386,13 @@ def test_ddp_two_processes(tmp_path):
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "RT1_RANK_DIR": str(tmp_path)}
     proc = scheduling.popen([str(torchrun), "--standalone", "--nproc_per_node=2", str(wrapper), *args],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-    try:
-        out, _ = proc.communicate(timeout=600)
-    except subprocess.TimeoutExpired:
-        # torchrun starts each rank in a session of its own: end the ranks too, not only torchrun
-        for process in [*psutil.Process(proc.pid).children(recursive=True), psutil.Process(proc.pid)]:
-            try:
-                process.kill()
-            except psutil.NoSuchProcess:
-                pass
-        out, _ = proc.communicate()
-        raise AssertionError(f"torchrun did not finish in 600 s:\n{out[-5000:]}") from None
-    assert proc.returncode == 0, out[-5000:]
+    out, teardown_hang = run_ranks(proc, psutil)
+    if teardown_hang:
+        # torch's gloo teardown now and then never returns once training is over (pytorch/pytorch#75097):
+        # tolerated there alone, with the ranks' stacks as evidence; the checks below still apply
+        assert "in destroy_process_group" in out, f"a rank hung after training, elsewhere:\n{out[-8000:]}"
+    else:
+        assert proc.returncode == 0, out[-5000:]
     assert "Effective batch size: 2 x 2 = 4" in out
     assert len(losses(out)) == 2
     from safetensors.torch import load_file

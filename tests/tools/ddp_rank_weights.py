@@ -2,10 +2,13 @@
 
 Every rank saves, after each of its updates, its own copy of the policy's weights and the actions of
 the batch it was given, so a test can check that DDP kept the ranks' weights identical while they
-trained on different samples. Everything else is LeRobot's own `lerobot-train`.
+trained on different samples. Everything else is LeRobot's own `lerobot-train`. SIGUSR1 makes a rank
+print every thread's stack (where it hangs).
 """
 
+import faulthandler
 import os
+import signal
 from pathlib import Path
 
 import torch
@@ -24,5 +27,6 @@ def update_policy(train_metrics, policy, batch, optimizer, grad_clip_norm, accel
 
 
 if __name__ == "__main__":
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     lerobot_train.update_policy = update_policy
     lerobot_train.main()
