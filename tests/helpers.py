@@ -7,6 +7,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
 from scheduling import lerobot_command, preserve_scheduling
 
@@ -123,3 +124,23 @@ def train_args(dataset_root: Path, output_dir: Path, steps: int = 4, save_freq: 
         "--log_freq=1",
         f"--output_dir={output_dir}",
     ]
+
+
+def window_logits(policy, window: dict) -> torch.Tensor:
+    """The logits (B, A, V), in action-dim order, that ``policy.predict_action_chunk(window)`` takes its argmax
+    of: ``window`` holds whole windows (cameras (B, T, 3, H, W))."""
+    with torch.no_grad():
+        frames = policy.model.encode_frames(*policy._inputs(policy._window(window), time_axis=True))
+        logits = policy._valid_only(policy.model.decode(frames, last_frame_only=True))[:, -1]
+    return policy._in_dim_order(logits, axis=1)
+
+
+def assert_same_tokens(got: torch.Tensor, logits: torch.Tensor, margin: float = 1e-3) -> None:
+    """``got`` (B, A) is the argmax of ``logits`` (B, A, V) wherever the best two logits are more than
+    ``margin`` apart: streamed frames and a window in one batch round differently (by ~1e-4 on some CPUs),
+    which may only swap two tokens that nearly tie. Most dimensions must be untied, or the check says little."""
+    top2 = logits.topk(2, dim=-1).values
+    untied = (top2[..., 0] - top2[..., 1]) > margin
+    assert untied.float().mean() > 0.5, f"only {int(untied.sum())} of {untied.numel()} dims untied"
+    mismatched = (got != logits.argmax(-1)) & untied
+    assert not mismatched.any(), f"tokens differ at {mismatched.nonzero().tolist()[:5]}: {got} vs {logits.argmax(-1)}"

@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from helpers import tiny_config
+from helpers import assert_same_tokens, tiny_config, window_logits
 from torch import nn
 
 from lerobot_rt1 import RT1Config, RT1Policy
@@ -73,7 +73,7 @@ def test_every_tick_acts_from_the_spaced_window_encoding_each_frame_once():
         # (one frame at a time against a window in one batch: the kernels round differently, by up to
         # ~2e-4 on an AVX-512 host; a wrong frame in the history is off by more than 1e-2, checked above)
         torch.testing.assert_close(policy.history.tokens, reference, rtol=1e-3, atol=1e-3)
-        assert torch.equal(tokens, policy.predict_action_chunk({CAM: window, OBS_INSTRUCTION: instruction})[:, 0])
+        assert_same_tokens(tokens, window_logits(policy, {CAM: window, OBS_INSTRUCTION: instruction}))
     # one encoder pass per tick for the streamed frame (never a frame twice), plus the two references' passes
     assert calls[0] == ticks + 2 * ticks
 
@@ -94,7 +94,7 @@ def test_hold_runs_the_model_every_stride_ticks_and_repeats_its_action():
         assert torch.equal(actions[tick], actions[acted])
         if tick == acted:  # the history holds the frames acted on: spaced by the stride
             window = {CAM: spaced_window(frames, acted, stride, length), OBS_INSTRUCTION: instruction}
-            assert torch.equal(actions[tick], policy.predict_action_chunk(window)[:, 0])
+            assert_same_tokens(actions[tick], window_logits(policy, window))
     with torch.no_grad():
         reference = policy.model.encode_frames([spaced_window(frames, 12, stride, length)], instruction)
     # (one frame at a time against a window in one batch: the kernels round differently, see above)

@@ -1,6 +1,6 @@
 import pytest
 import torch
-from helpers import tiny_config
+from helpers import assert_same_tokens, tiny_config, window_logits
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_rt1 import RT1Config, RT1Policy
@@ -99,8 +99,7 @@ def test_select_action_matches_recomputing_the_window(kw):
         if kw.get("autoregressive"):
             assert streamed_logits_tokens.shape == (2, 3) and streamed_logits_tokens.dtype == torch.long
             continue  # its past actions are its own predictions: no window to recompute from
-        ref = policy.predict_action_chunk(window)[:, 0]
-        assert torch.equal(streamed_logits_tokens, ref), f"step {step}"
+        assert_same_tokens(streamed_logits_tokens, window_logits(policy, window))
     if not kw.get("autoregressive"):
         # The streamed token history equals the encoder run on the whole window.
         with torch.no_grad():
