@@ -23,15 +23,17 @@ import math
 import sys
 from pathlib import Path
 
+from lerobot.envs.metaworld import DIFFICULTY_TO_TASKS
+
 sys.path.insert(0, str(Path(__file__).parent))
 from metaworld_multitask import EXAMPLES, REPO, study_parser  # noqa: E402
 
 sys.path.insert(0, str(EXAMPLES))
 from lerobot_outputs import cli  # noqa: E402
 
-GROUPS = {  # the subset: the 11 hard and very-hard tasks, and five medium tasks whose expert grasps
-    "hard": ["assembly-v3", "hand-insert-v3", "pick-out-of-hole-v3", "pick-place-v3", "push-v3", "push-back-v3"],
-    "very_hard": ["shelf-place-v3", "disassemble-v3", "stick-pull-v3", "stick-push-v3", "pick-place-wall-v3"],
+GROUPS = {  # the subset: LeRobot's 11 hard and very-hard tasks, and five medium tasks whose expert grasps
+    "hard": list(DIFFICULTY_TO_TASKS["hard"]),
+    "very_hard": list(DIFFICULTY_TO_TASKS["very_hard"]),
     "medium (5 of 11)": ["basketball-v3", "bin-picking-v3", "coffee-pull-v3", "peg-insert-side-v3", "sweep-v3"],
 }
 SUBSET = [t for members in GROUPS.values() for t in members]
