@@ -203,12 +203,13 @@ def main() -> None:
     parser.add_argument("--cache", type=Path, default=Path.home() / ".cache/lerobot_rt1/mt50_round2")
     parser.add_argument("--results", type=Path, default=Path(__file__).parent / "results/mt50/round2")
     parser.add_argument("--table-only", action="store_true", help="rewrite the arms table and stop")
-    parser.add_argument("--print-only", action="store_true", help="print the arms' commands and stop")
+    parser.add_argument("--print-only", action="store_true", help="print the arms' commands and stop (writes nothing)")
     args = parser.parse_args()
 
     floor = noise_floor()
     table = arms_table(args.results, floor)
-    write_table(table, args.results)
+    if not args.print_only:
+        write_table(table, args.results)
     if args.table_only:
         return
     script = str(Path(__file__).parent / "metaworld_multitask.py")
@@ -227,6 +228,7 @@ def main() -> None:
             cli("python", script, *command, log=args.cache / arm / f"{stage}.log", echo=True)
             table = arms_table(args.results, floor)
             write_table(table, args.results)
+
 
 if __name__ == "__main__":
     main()

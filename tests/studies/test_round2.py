@@ -120,4 +120,4 @@ def test_print_only_lists_every_stage_and_waits_for_crop(tmp_path, monkeypatch, 
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 3 * 6 + 1 and lines[-1] == "size128 runs once crop pays (crop: not scored)"
     assert all(line.endswith(f"--until {stage}") for line, stage in zip(lines[:-1], round2.STAGES * 6, strict=True))
-    assert (tmp_path / "r/arms.md").exists() and not (tmp_path / "c").exists()  # nothing ran
+    assert not (tmp_path / "r").exists() and not (tmp_path / "c").exists()  # nothing ran, nothing written
