@@ -13,6 +13,14 @@ more than the noise floor and the paired episodes (same task, same seed) favour 
 (p < 0.05). It **hurts** when the same holds the other way, and otherwise there is **no clear change**. The
 noise floor is how far round 1's two runs of one command differ on these 16 tasks (``ROUND1``): one training
 run per arm cannot resolve less. ``size128`` runs only after ``crop`` pays, unless ``--arms`` names it.
+
+Once every arm has its verdict, the same command goes on to **the full run** (``--full-steps``; 0 skips it):
+all fifty tasks with the recipe (``recipe``: base's flags with those of every arm that pays, but the labelled
+"RT-1 + state"), trained longer under a cosine learning rate, evaluated as published (10 unseen seeds a task),
+then the checks (paraphrases, language swaps, seen vs unseen seeds, the held-out fit and the demonstrations'
+own configurations), then the hard and very-hard groups on 20 seeds into a folder of their own. With round
+1's recording settings it trains on a copy of the MT50 recording (``MT50_RECORDING``) instead of recording
+again.
 """
 
 from __future__ import annotations
@@ -37,9 +45,10 @@ GROUPS = {  # the subset: LeRobot's 11 hard and very-hard tasks, and five medium
     "medium (5 of 11)": ["basketball-v3", "bin-picking-v3", "coffee-pull-v3", "peg-insert-side-v3", "sweep-v3"],
 }
 SUBSET = [t for members in GROUPS.values() for t in members]
-COMMON = ["--config", str(REPO / "configs/metaworld_mt50.json"), "--episodes", "50", "--record-max-steps", "500",
-          "--eval-max-steps", "500", "--eval-first-seed", "100000", "--eval-episodes", "20", "--steps", "10000",
-          "--policies", "rt1", "--eval-jobs", "2", "--act-check", "assembly-v3"]
+SHARED = ["--config", str(REPO / "configs/metaworld_mt50.json"), "--episodes", "50", "--record-max-steps", "500",
+          "--eval-max-steps", "500", "--eval-first-seed", "100000", "--policies", "rt1", "--eval-jobs", "2",
+          "--act-check", "assembly-v3"]  # the arms' and the full run's
+COMMON = [*SHARED, "--eval-episodes", "20", "--steps", "10000"]  # every arm's
 ARMS = {  # name -> (what changes, its flags on top of COMMON, whose recording it trains on)
     "base": ("round 1's recipe (`--render flat`)", ["--render", "flat"], "base"),
     "shadows": ("shadows on (1024-texel map; reflections and multisampling off)", ["--render", "shadows"], "shadows"),
@@ -57,6 +66,13 @@ AFTER = {"size128": "crop"}  # an arm that runs only once the other one pays
 STAGES = ["record", "train", "eval"]
 ROUND1 = [Path(__file__).parent / "results/mt50/results.json", Path(__file__).parent / "results/mt50/run2/results.json"]
 SIGNIFICANT = 0.05
+LABELLED = {"state"}  # reported as its own arm, never folded into RT-1's recipe
+RECORDING_OPTIONS = {"--render", "--record-noise", "--record-noise-hold", "--crop", "--size"}
+MT50_RECORDING = Path.home() / ".cache/lerobot_rt1/mt50/dataset"  # round 1's protocol (`--render flat`), finished
+FULL_STEPS = 60_000
+FULL_STAGES = ["record", "train", "eval", "checks", "hard_20_seeds"]
+PARAPHRASES = ["drawer-open-v3=pull the drawer out", "button-press-topdown-v3=push the button down from above",
+               "window-close-v3=slide the window shut"]  # round 1's run 2
 
 
 def arm_command(arm: str, cache: Path, results: Path, until: str) -> list[str]:
@@ -65,6 +81,69 @@ def arm_command(arm: str, cache: Path, results: Path, until: str) -> list[str]:
     extend = [] if recording == arm else ["--extend-recording", str(cache / recording / "dataset")]
     return ["--tasks", *SUBSET, "--out", str(cache / arm), "--results", str(results / arm), *COMMON, *flags,
             *extend, "--until", until]
+
+
+def options(flags: list[str]) -> dict[str, list[str]]:
+    """``flags`` as {option: its tokens}; each ``--rt1-arg=--policy.FIELD=...`` is keyed by its field, so arms
+    that change different config fields add up."""
+    out: dict[str, list[str]] = {}
+    for token in flags:
+        if token.startswith("--rt1-arg="):
+            key = token.rsplit("=", 1)[0]
+            out[key] = [token]
+        elif token.startswith("--"):
+            key = token
+            out[key] = [token]
+        else:
+            out[key].append(token)
+    return out
+
+
+def recipe(table: dict) -> tuple[list[str], list[str]] | str:
+    """The full run's flags and the arms they come from: base's flags, changed by those of every arm that pays
+    (``LABELLED`` arms aside); or, while an arm has no verdict yet, why the full run waits."""
+    arms = table["arms"]
+
+    def decided(arm: str) -> bool:
+        row = arms.get(arm, {})
+        if arm == "base":
+            return "mean" in row
+        after = arms.get(AFTER.get(arm, ""), {})  # (an arm that waits on one scored that does not pay never runs)
+        return "verdict" in row or "verdict" in after and after["verdict"] != "pays"
+
+    undecided = [arm for arm in ARMS if arm not in LABELLED and not decided(arm)]
+    if undecided:
+        return f"the full run waits until every arm is scored (not yet: {', '.join(undecided)})"
+    base = options(ARMS["base"][1])
+    flags, paying = dict(base), []
+    for arm in ARMS:
+        if arm not in LABELLED and arms.get(arm, {}).get("verdict") == "pays":
+            paying.append(arm)
+            flags.update({k: v for k, v in options(ARMS[arm][1]).items() if base.get(k) != v})
+    return [token for tokens in flags.values() for token in tokens], paying
+
+
+def full_command(flags: list[str], cache: Path, results: Path, stage: str, steps: int,
+                 mt50_recording: Path = MT50_RECORDING) -> list[str]:
+    """``metaworld_multitask.py``'s arguments for one stage of the full run with the recipe ``flags``: all fifty
+    tasks, ``steps`` steps under a cosine learning rate (1000 warm-up steps, down to 0.1x over the whole run),
+    10 unseen seeds a task; the stage ``hard_20_seeds`` evaluates the hard and very-hard groups on 20 into
+    ``results``/full_hard_20_seeds. A recipe with base's recording settings trains on a copy of
+    ``mt50_recording`` when it is finished."""
+    same_recording = {k: v for k, v in options(flags).items() if k in RECORDING_OPTIONS} == {
+        k: v for k, v in options(ARMS["base"][1]).items() if k in RECORDING_OPTIONS}
+    extend = (["--extend-recording", str(mt50_recording)]
+              if same_recording and (mt50_recording / "recording_summary.json").exists() else [])
+    schedule = [f"--rt1-arg=--policy.{field}={value}" for field, value in (
+        ("optimizer_schedule", "cosine"), ("scheduler_warmup_steps", 1000), ("scheduler_decay_steps", steps),
+        ("scheduler_final_lr_ratio", 0.1))]
+    folder, evaluation = "full", ["--eval-episodes", "10"]
+    if stage == "hard_20_seeds":
+        folder, evaluation = "full_hard_20_seeds", ["--eval-episodes", "20", "--eval-groups", "hard", "very_hard"]
+    checks = ["--seen-configs", "10", "--heldout-demos", "2", "--fit-every", "10000", "--paraphrase", *PARAPHRASES]
+    return ["--tasks", "mt50", "--out", str(cache / "full"), "--results", str(results / folder), *SHARED, *flags,
+            *extend, "--steps", str(steps), "--save-every", "1000", *schedule, *evaluation, *checks,
+            "--until", "eval" if stage == "hard_20_seeds" else stage]
 
 
 def sign_test(wins: int, losses: int) -> float:
@@ -184,7 +263,26 @@ def write_table(table: dict, results_dir: Path) -> None:
         lines += ["", "Success by task (%):", "", "| task | " + " | ".join(f"`{a}`" for a in scored) + " |",
                   "|---|" + "---|" * len(scored)]
         lines += [f"| {t} | " + " | ".join(pct(arms[a]["tasks"][t]) for a in scored) + " |" for t in SUBSET]
+    full = table.get("full")
+    if full:
+        lines += ["", "## The full run", ""]
+        if "waits" in full:
+            lines.append(f"Not started: {full['waits']}.")
+        else:
+            came = ", ".join(f"`{a}`" for a in full["arms"]) or "none (base's recipe)"
+            lines.append(f"All fifty tasks, {full['steps']:,} steps, with the flags `{' '.join(full['flags'])}`; the "
+                         f"arms that paid: {came}. Results in [full/](full/results.md) (10 unseen seeds a task, as "
+                         f"published) and [full_hard_20_seeds/](full_hard_20_seeds/results.md).")
     (results_dir / "arms.md").write_text("\n".join(lines) + "\n")
+
+
+def with_full(table: dict, steps: int) -> dict:
+    """``table`` with its ``full`` entry: the full run's recipe, or why it waits (none with ``steps`` 0)."""
+    if steps:
+        found = recipe(table)
+        table["full"] = {"waits": found} if isinstance(found, str) else {"flags": found[0], "arms": found[1],
+                                                                         "steps": steps}
+    return table
 
 
 def waits(arm: str, asked: list[str] | None, table: dict) -> str | None:
@@ -204,10 +302,12 @@ def main() -> None:
     parser.add_argument("--results", type=Path, default=Path(__file__).parent / "results/mt50/round2")
     parser.add_argument("--table-only", action="store_true", help="rewrite the arms table and stop")
     parser.add_argument("--print-only", action="store_true", help="print the arms' commands and stop (writes nothing)")
+    parser.add_argument("--full-steps", type=int, default=FULL_STEPS,
+                        help="training steps of the full run, which follows the arms' verdicts (0: no full run)")
     args = parser.parse_args()
 
     floor = noise_floor()
-    table = arms_table(args.results, floor)
+    table = with_full(arms_table(args.results, floor), args.full_steps)
     if not args.print_only:
         write_table(table, args.results)
     if args.table_only:
@@ -226,8 +326,21 @@ def main() -> None:
                 continue
             (args.cache / arm).mkdir(parents=True, exist_ok=True)
             cli("python", script, *command, log=args.cache / arm / f"{stage}.log", echo=True)
-            table = arms_table(args.results, floor)
+            table = with_full(arms_table(args.results, floor), args.full_steps)
             write_table(table, args.results)
+    if not args.full_steps or args.until != "eval":
+        return
+    if "waits" in table["full"]:
+        print(table["full"]["waits"], flush=True)
+        return
+    for stage in FULL_STAGES:
+        command = full_command(table["full"]["flags"], args.cache, args.results, stage, args.full_steps)
+        study_parser().parse_args(command)
+        if args.print_only:
+            print("python " + script + " " + " ".join(command), flush=True)
+            continue
+        (args.cache / "full").mkdir(parents=True, exist_ok=True)
+        cli("python", script, *command, log=args.cache / "full" / f"{stage}.log", echo=True)
 
 
 if __name__ == "__main__":

@@ -118,6 +118,77 @@ def test_print_only_lists_every_stage_and_waits_for_crop(tmp_path, monkeypatch, 
                                       f"--results={tmp_path / 'r'}"])
     round2.main()
     lines = capsys.readouterr().out.splitlines()
-    assert len(lines) == 3 * 6 + 1 and lines[-1] == "size128 runs once crop pays (crop: not scored)"
-    assert all(line.endswith(f"--until {stage}") for line, stage in zip(lines[:-1], round2.STAGES * 6, strict=True))
+    assert len(lines) == 3 * 6 + 2 and lines[-2] == "size128 runs once crop pays (crop: not scored)"
+    assert lines[-1] == ("the full run waits until every arm is scored (not yet: base, shadows, noise, history, crop, "
+                         "size128)")
+    assert all(line.endswith(f"--until {stage}") for line, stage in zip(lines[:-2], round2.STAGES * 6, strict=True))
     assert not (tmp_path / "r").exists() and not (tmp_path / "c").exists()  # nothing ran, nothing written
+
+
+def scored(verdicts: dict[str, str]) -> dict:
+    """An arms table whose arms have these verdicts (base scored, the others as given)."""
+    return {"arms": {"base": {"mean": 0.3}, **{arm: {"mean": 0.3, "verdict": v} for arm, v in verdicts.items()}}}
+
+
+def test_the_full_run_takes_every_arm_that_pays_but_state():
+    rest = {"noise": "no clear change", "history": "no clear change", "state": "pays", "crop": "hurts"}
+    assert round2.recipe(scored({"shadows": "pays", **rest})) == (["--render", "shadows"], ["shadows"])
+    flags, arms = round2.recipe(scored({"shadows": "pays", **rest, "noise": "pays", "history": "pays",
+                                        "crop": "pays", "size128": "pays"}))
+    assert arms == ["shadows", "noise", "history", "crop", "size128"]  # folded in, each changing its own part
+    assert flags == ["--render", "shadows", "--record-noise", "0.1", "--record-noise-hold", "4",
+                     "--rt1-arg=--policy.n_obs_steps=4", "--rt1-arg=--policy.history_stride=2",
+                     "--crop", "105", "120", "348", "348", "--size", "128"]
+    assert round2.recipe(scored({"shadows": "hurts", **rest})) == (["--render", "flat"], [])  # base's recipe
+    # waiting: an arm not scored yet, or size128 once crop pays (it runs then)
+    assert "not yet: history)" in round2.recipe(scored({k: v for k, v in {"shadows": "hurts", **rest}.items()
+                                                        if k != "history"}))
+    assert "not yet: size128)" in round2.recipe(scored({"shadows": "hurts", **rest, "crop": "pays"}))
+    assert "not yet: base," in round2.recipe({"arms": {}})
+    assert isinstance(round2.recipe(scored({"shadows": "hurts", **{**rest, "state": "hurts"}})), tuple)
+
+
+def test_the_full_runs_stages(tmp_path):
+    mt50 = tmp_path / "mt50"
+    (mt50).mkdir()
+    (mt50 / "recording_summary.json").write_text("{}")
+    stages = {stage: study_parser().parse_args(round2.full_command(["--render", "flat"], tmp_path / "c",
+                                                                    tmp_path / "r", stage, 60_000, mt50))
+              for stage in round2.FULL_STAGES}
+    assert [a.until for a in stages.values()] == ["record", "train", "eval", "checks", "eval"]
+    for stage, args in stages.items():
+        assert args.tasks == ["mt50"] and args.out == tmp_path / "c/full" and args.steps == 60_000
+        assert args.extend_recording == mt50  # base's recording settings: a copy of the MT50 recording
+        assert args.rt1_args == ["--policy.optimizer_schedule=cosine", "--policy.scheduler_warmup_steps=1000",
+                                 "--policy.scheduler_decay_steps=60000", "--policy.scheduler_final_lr_ratio=0.1"]
+        assert (args.render, args.episodes, args.record_max_steps, args.eval_max_steps) == ("flat", 50, 500, 500)
+        assert (args.seen_configs, args.heldout_demos, args.eval_first_seed) == (10, 2, 100_000)
+        assert len(args.paraphrase) == 3
+        published = stage != "hard_20_seeds"
+        assert args.results == tmp_path / ("r/full" if published else "r/full_hard_20_seeds")
+        assert (args.eval_episodes, args.eval_groups) == ((10, None) if published else (20, ["hard", "very_hard"]))
+    # the recipe's own recording: recorded anew; a config change adds to the schedule's
+    shadows = study_parser().parse_args(round2.full_command(["--render", "shadows", "--rt1-arg=--policy.n_obs_steps=4"],
+                                                            tmp_path / "c", tmp_path / "r", "record", 100, mt50))
+    assert shadows.extend_recording is None and shadows.rt1_args[0] == "--policy.n_obs_steps=4"
+    missing = study_parser().parse_args(round2.full_command(["--render", "flat"], tmp_path / "c", tmp_path / "r",
+                                                            "record", 100, tmp_path / "gone"))
+    assert missing.extend_recording is None  # (no finished MT50 recording here: record it)
+
+
+def test_print_only_goes_on_to_the_full_run_once_the_arms_are_scored(tmp_path, monkeypatch, capsys):
+    half = [True] * 10 + [False] * 10
+    for arm in ("base", "shadows", "noise", "history", "state", "crop"):
+        write(tmp_path / "r", arm, study_results({t: half for t in round2.SUBSET}))
+    monkeypatch.setattr(sys, "argv", ["round2.py", "--print-only", f"--cache={tmp_path / 'c'}",
+                                      f"--results={tmp_path / 'r'}", "--full-steps=500"])
+    round2.main()
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[3 * 6] == "size128 runs once crop pays (crop: no clear change)"
+    full = lines[3 * 6 + 1:]
+    assert len(full) == 5 and all("--tasks mt50" in line and "--steps 500" in line for line in full)
+    assert not (tmp_path / "c").exists() and not (tmp_path / "r/arms.md").exists()
+    table = round2.with_full(round2.arms_table(tmp_path / "r", 0.05), 500)
+    assert table["full"] == {"flags": ["--render", "flat"], "arms": [], "steps": 500}
+    round2.write_table(table, tmp_path / "r")
+    assert "the arms that paid: none (base's recipe)" in (tmp_path / "r/arms.md").read_text()
