@@ -226,7 +226,26 @@ def arms_table(results_dir: Path, floor: float) -> dict:
             if arm == "base":
                 base = evals
         arms[arm] = row
+    for arm, row in arms.items():
+        if "change" in row:
+            row.update(per_extra_hour(arm, arms))
     return {"noise_floor": floor, "significance": SIGNIFICANT, "tasks": SUBSET, "arms": arms}
+
+
+def making_h(arm: str, arms: dict) -> float:
+    """Hours that make ``arm``'s policy: its recording's (a copied one counts as the arm that recorded it) and
+    its training's. (Evaluation is left out: it measures, and a better policy ends its episodes sooner.)"""
+    return arms[ARMS[arm][2]]["cost"]["record_h"] + arms[arm]["cost"]["train_h"]
+
+
+def per_extra_hour(arm: str, arms: dict) -> dict:
+    """What ``arm`` costs beyond base to make (``making_h``) and, where that is more than a tenth of base's, its
+    change in points per extra hour: whether a dearer recipe (a larger frame, shadows) pays for its CPU-hours."""
+    if ARMS[arm][2] not in arms:
+        return {}
+    extra = making_h(arm, arms) - making_h("base", arms)
+    dear = extra > 0.1 * making_h("base", arms)
+    return {"extra_h": extra, "points_per_extra_h": 100 * arms[arm]["change"] / extra if dear else None}
 
 
 def pct(x: float) -> str:
@@ -243,13 +262,13 @@ def write_table(table: dict, results_dir: Path) -> None:
              f"(round 1's two runs of one command, on these tasks) and the paired episodes favour it in a sign test "
              f"(p < {table['significance']}).", "",
              "| arm | what changes | 16 tasks | " + " | ".join(GROUPS) + " | vs base | episodes won / lost | p "
-             "| verdict | record / train / eval (h) |",
-             "|---|---|---|" + "---|" * len(GROUPS) + "---|---|---|---|---|"]
+             "| verdict | record / train / eval (h) | extra h to make, points per extra h |",
+             "|---|---|---|" + "---|" * len(GROUPS) + "---|---|---|---|---|---|"]
     for arm, row in arms.items():
         cost = " / ".join(f"{row['cost'][k]:.1f}" for k in ("record_h", "train_h", "eval_h"))
         if "mean" not in row:
             lines.append(f"| `{arm}` | {ARMS[arm][0]} | {row['stage_done']} done | " + "| " * len(GROUPS)
-                         + f"| | | | {cost} |")
+                         + f"| | | | {cost} | |")
             continue
         groups = " | ".join(pct(row["groups"][g]) for g in GROUPS)
         if "change" in row:
@@ -257,7 +276,11 @@ def write_table(table: dict, results_dir: Path) -> None:
                       f"**{row['verdict']}**")
         else:
             versus = "- | - | - | the reference" if arm == "base" else "- | - | - | base not evaluated yet"
-        lines.append(f"| `{arm}` | {ARMS[arm][0]} | {pct(row['mean'])} | {groups} | {versus} | {cost} |")
+        dearer = ""
+        if "extra_h" in row:
+            rate = row["points_per_extra_h"]
+            dearer = f"{row['extra_h']:+.1f}, " + (f"{rate:+.1f}" if rate is not None else "- (within a tenth)")
+        lines.append(f"| `{arm}` | {ARMS[arm][0]} | {pct(row['mean'])} | {groups} | {versus} | {cost} | {dearer} |")
     scored = [arm for arm, row in arms.items() if "tasks" in row]
     if scored:
         lines += ["", "Success by task (%):", "", "| task | " + " | ".join(f"`{a}`" for a in scored) + " |",

@@ -51,8 +51,9 @@ def test_sign_test():
     assert round2.sign_test(8, 2) == pytest.approx(2 * (1 + 10 + 45) / 1024)
 
 
-def study_results(successes: dict[str, list[bool]], train_s: float = 7200.0, extends: bool = False) -> dict:
-    recording = {"wall_s": 2700.0, **({"extends": {"wall_s": 2700.0}} if extends else {})}
+def study_results(successes: dict[str, list[bool]], train_s: float = 7200.0, extends: bool = False,
+                  record_s: float = 2700.0) -> dict:
+    recording = {"wall_s": record_s, **({"extends": {"wall_s": record_s}} if extends else {})}
     evals = {t: {"success": sum(s) / len(s), "episodes": len(s), "seeds": SEEDS[: len(s)], "successes": s,
                  "wall_s": 180.0} for t, s in successes.items()}
     return {"recording": recording, "wall_s": {"train": {"rt1": train_s}},
@@ -67,8 +68,8 @@ def write(results_dir: Path, arm: str, results: dict) -> None:
 def test_arms_table_scores_each_arm_against_base(tmp_path):
     half = [True] * 10 + [False] * 10
     write(tmp_path, "base", study_results({t: half for t in round2.SUBSET}))
-    # shadows: 4 more successes in every task (+20 points, 64 episodes won, none lost)
-    write(tmp_path, "shadows", study_results({t: [True] * 14 + [False] * 6 for t in round2.SUBSET}))
+    # shadows: 4 more successes in every task (+20 points, 64 episodes won, none lost), its recording 2x base's
+    write(tmp_path, "shadows", study_results({t: [True] * 14 + [False] * 6 for t in round2.SUBSET}, record_s=5400.0))
     # noise: the same mean, other episodes (wins and losses balance)
     write(tmp_path, "noise", study_results({t: [False] * 10 + [True] * 10 for t in round2.SUBSET}))
     # history: +5 points beside a floor of 10: not resolved, however one-sided
@@ -85,14 +86,20 @@ def test_arms_table_scores_each_arm_against_base(tmp_path):
     assert arms["history"]["cost"]["record_h"] == 0  # a copy of base's recording costs nothing
     assert arms["crop"]["verdict"] == "hurts" and arms["crop"]["groups"]["hard"] == pytest.approx(0.2)
     assert arms["state"] == {"stage_done": "record", "cost": {"record_h": 5 / 3600, "train_h": 0.0, "eval_h": 0.0}}
-    assert arms["shadows"]["cost"] == {"record_h": 0.75, "train_h": 2.0, "eval_h": 0.8}
+    assert arms["shadows"]["cost"] == {"record_h": 1.5, "train_h": 2.0, "eval_h": 0.8}
+    # to make: 0.75 h more than base's 2.75 (recording and training), so 20 points / 0.75 h
+    assert arms["shadows"]["extra_h"] == pytest.approx(0.75)
+    assert arms["shadows"]["points_per_extra_h"] == pytest.approx(20 / 0.75)
+    # history trains on base's recording: it costs what base costs to make, so no rate
+    assert arms["history"]["extra_h"] == pytest.approx(0) and arms["history"]["points_per_extra_h"] is None
     assert round2.waits("size128", None, table) == "size128 runs once crop pays (crop: hurts)"
     assert round2.waits("size128", ["size128"], table) is None and round2.waits("noise", None, table) is None
     round2.write_table(table, tmp_path)
     md = (tmp_path / "arms.md").read_text()
     assert "more than 10.0 points" in md
     assert "| `shadows` | shadows on" in md
-    assert "| 70.0 | 70.0 | 70.0 | 70.0 | +20.0 | 64 / 0 | 0.000 | **pays** |" in md
+    assert "| 70.0 | 70.0 | 70.0 | 70.0 | +20.0 | 64 / 0 | 0.000 | **pays** | 1.5 / 2.0 / 0.8 | +0.8, +26.7 |" in md
+    assert "| 0.0 / 2.0 / 0.8 | +0.0, - (within a tenth) |" in md  # history
     assert "| `state` |" in md and "record done" in md and "**hurts**" in md
     assert "| assembly-v3 | 50.0 | 70.0 | 50.0 | 55.0 | 20.0 |" in md  # by task: base, shadows, noise, history, crop
     assert json.loads((tmp_path / "arms.json").read_text()) == json.loads(json.dumps(table))
