@@ -25,6 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from metaworld_multitask import REPO, evaluate, train, trained_steps  # noqa: E402
+from paired import paired_episodes, sign_test  # noqa: E402
 
 HELD_OUT = ["bin-picking-v3", "box-close-v3", "hand-insert-v3", "door-lock-v3", "door-unlock-v3"]  # ML45's test tasks
 ARMS = {"pretrained": "pretrained on 45 tasks, fine-tuned", "scratch": "from scratch"}
@@ -82,12 +83,18 @@ def write_results(results: dict, folder: Path) -> None:
             cells.append(f"{sum(ev['successes'])}/{ev['episodes']}" if ev else
                          ("trained" if run.get("wall_s") else "-"))
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
-    totals = []
-    for arm in ARMS:
-        evs = [results["runs"].get(t, {}).get(arm, {}).get("eval") for t in results["held_out"]]
-        done = [e for e in evs if e]
-        totals.append(f"{sum(sum(e['successes']) for e in done)}/{sum(e['episodes'] for e in done)}" if done else "-")
-    lines += ["| all | " + " | ".join(totals) + " |", ""]
+    # the totals and the paired episodes over the tasks where both are evaluated, so that they compare alike
+    both = [t for t in results["held_out"] if all(results["runs"].get(t, {}).get(arm, {}).get("eval") for arm in ARMS)]
+    if both:
+        evals = [{t: results["runs"][t][arm]["eval"] for t in both} for arm in ARMS]
+        totals = [f"{sum(sum(e['successes']) for e in ev.values())}/{sum(e['episodes'] for e in ev.values())}"
+                  for ev in evals]
+        label = "all" if len(both) == len(results["held_out"]) else f"the {len(both)} tasks with both"
+        won, lost = paired_episodes(*evals, both)
+        lines += [f"| {label} | " + " | ".join(totals) + " |", "",
+                  f"Paired episodes (same task, same seed): the fine-tuned model solved {won} that the model from "
+                  f"scratch did not, and the reverse {lost}; two-sided sign test p = {sign_test(won, lost):.3f}."]
+    lines.append("")
     (folder / "results.md").write_text("\n".join(lines))
 
 

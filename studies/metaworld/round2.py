@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -35,6 +34,7 @@ from lerobot.envs.metaworld import DIFFICULTY_TO_TASKS
 
 sys.path.insert(0, str(Path(__file__).parent))
 from metaworld_multitask import EXAMPLES, REPO, study_parser  # noqa: E402
+from paired import paired_episodes, sign_test  # noqa: E402
 
 sys.path.insert(0, str(EXAMPLES))
 from lerobot_outputs import cli  # noqa: E402
@@ -146,16 +146,6 @@ def full_command(flags: list[str], cache: Path, results: Path, stage: str, steps
             "--until", "eval" if stage == "hard_20_seeds" else stage]
 
 
-def sign_test(wins: int, losses: int) -> float:
-    """Two-sided exact sign test of ``wins`` against ``losses`` (ties left out): the probability, with either
-    side equally likely, of a split at least this uneven."""
-    n = wins + losses
-    if n == 0:
-        return 1.0
-    tail = sum(math.comb(n, k) for k in range(min(wins, losses) + 1)) / 2**n
-    return min(1.0, 2 * tail)
-
-
 def subset_evals(results: dict) -> dict | None:
     """RT-1's evaluation of every subset task ({task: entry}) in a study's results, or None before it is done."""
     evals = results.get("policies", {}).get("rt1", {}).get("eval", {}).get("default", {})
@@ -185,14 +175,10 @@ def score_arm(evals: dict, base: dict | None, floor: float) -> dict:
            "tasks": {t: evals[t]["success"] for t in SUBSET}, "episodes": sum(evals[t]["episodes"] for t in SUBSET)}
     if base is None:
         return row
-    wins = losses = 0
-    for task in SUBSET:
-        if evals[task]["seeds"] != base[task]["seeds"]:
-            raise SystemExit(f"round2.py: error: {task} was evaluated on seeds {evals[task]['seeds'][:3]}... in one "
-                             f"arm and {base[task]['seeds'][:3]}... in base: the arms must share the seeds")
-        for ours, theirs in zip(evals[task]["successes"], base[task]["successes"], strict=True):
-            wins += ours and not theirs
-            losses += theirs and not ours
+    try:
+        wins, losses = paired_episodes(evals, base, SUBSET)
+    except ValueError as error:
+        raise SystemExit(f"round2.py: error: an arm and base: {error}") from None
     change = row["mean"] - mean([base[t]["success"] for t in SUBSET])
     p = sign_test(wins, losses)
     verdict = "no clear change"

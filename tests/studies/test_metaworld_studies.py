@@ -584,7 +584,9 @@ def test_pretrain_then_fine_tune_against_scratch(tmp_path, monkeypatch, capsys):
                               .read_text())
     assert train_config["policy"]["pretrained_path"].endswith("pretrain/checkpoints/000002/pretrained_model")
     assert train_config["dataset"]["episodes"] == [2]
-    assert "| push-v3 |" in (tmp_path / "res/results.md").read_text()
+    table = (tmp_path / "res/results.md").read_text()
+    assert "| push-v3 | 1/1 | 1/1 |" in table and "| all | 1/1 | 1/1 |" in table
+    assert "solved 0 that the model from scratch did not, and the reverse 0; two-sided sign test p = 1.000" in table
 
 
 def test_time_renders_prints_each_renders_cost(monkeypatch, capsys):

@@ -46,9 +46,11 @@ def test_each_arm_changes_only_its_own_part_of_the_study(tmp_path):
 
 
 def test_sign_test():
-    assert round2.sign_test(0, 0) == 1.0 and round2.sign_test(5, 5) == 1.0
-    assert round2.sign_test(10, 0) == round2.sign_test(0, 10) == pytest.approx(2 / 1024)
-    assert round2.sign_test(8, 2) == pytest.approx(2 * (1 + 10 + 45) / 1024)
+    from paired import sign_test
+
+    assert sign_test(0, 0) == 1.0 and sign_test(5, 5) == 1.0
+    assert sign_test(10, 0) == sign_test(0, 10) == pytest.approx(2 / 1024)
+    assert sign_test(8, 2) == pytest.approx(2 * (1 + 10 + 45) / 1024)
 
 
 def study_results(successes: dict[str, list[bool]], train_s: float = 7200.0, extends: bool = False,
@@ -110,7 +112,7 @@ def test_arms_must_share_the_evaluation_seeds(tmp_path):
     shifted = study_results({t: [True, False] for t in round2.SUBSET})
     shifted["policies"]["rt1"]["eval"]["default"]["sweep-v3"]["seeds"] = [5, 6]
     write(tmp_path, "shadows", shifted)
-    with pytest.raises(SystemExit, match="sweep-v3 was evaluated on seeds"):
+    with pytest.raises(SystemExit, match="an arm and base: sweep-v3 was evaluated on seeds"):
         round2.arms_table(tmp_path, floor=0.0)
 
 
