@@ -88,11 +88,8 @@ def options(flags: list[str]) -> dict[str, list[str]]:
     that change different config fields add up."""
     out: dict[str, list[str]] = {}
     for token in flags:
-        if token.startswith("--rt1-arg="):
-            key = token.rsplit("=", 1)[0]
-            out[key] = [token]
-        elif token.startswith("--"):
-            key = token
+        if token.startswith("--"):
+            key = token.rsplit("=", 1)[0] if token.startswith("--rt1-arg=") else token
             out[key] = [token]
         else:
             out[key].append(token)
