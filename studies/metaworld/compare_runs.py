@@ -17,6 +17,7 @@ import statistics
 from pathlib import Path
 
 from metaworld_multitask import difficulty_groups, group_success, mean_success, spearman, study_identity
+from paired import paired_episodes, sign_test
 
 CLOSE = 0.1  # one episode in ten
 FAR = 0.3  # three episodes in ten
@@ -57,13 +58,14 @@ def compare(a: dict, evals_a: dict, b: dict, evals_b: dict) -> dict:
         scored = group_success(evals, groups)
         scores.append({**scored["groups"], "group_mean": scored["group_mean"], "pooled": mean_success(evals, tasks)})
     per_task = {t: [evals_a[t]["success"], evals_b[t]["success"]] for t in tasks}
-    pairs = [(x, y) for t in tasks for x, y in zip(evals_a[t]["successes"], evals_b[t]["successes"], strict=True)]
+    first_only, second_only = paired_episodes(evals_a, evals_b, tasks)
+    total = sum(len(evals_a[t]["successes"]) for t in tasks)
     diffs = [y - x for x, y in per_task.values()]
     return {
         "scores": scores,
         "tasks": per_task,
-        "episodes": {"same": sum(x == y for x, y in pairs), "first_only": sum(x and not y for x, y in pairs),
-                     "second_only": sum(y and not x for x, y in pairs), "total": len(pairs)},
+        "episodes": {"same": total - first_only - second_only, "first_only": first_only,
+                     "second_only": second_only, "total": total, "sign_test_p": sign_test(first_only, second_only)},
         "task_difference_sd": statistics.pstdev(diffs),
         "close": [t for t, d in zip(tasks, diffs, strict=True) if abs(d) <= CLOSE + 1e-9],
         "far": [t for t, d in zip(tasks, diffs, strict=True) if abs(d) >= FAR - 1e-9],
@@ -121,7 +123,7 @@ def report(comparison: dict, labels: list[str], results: dict) -> list[str]:
                           not None else "."),
               f"Episode by episode (same task, same seed): {episodes['same']} of {episodes['total']} end the same "
               f"way; {episodes['first_only']} are solved by {labels[0]} alone, {episodes['second_only']} by "
-              f"{labels[1]} alone.",
+              f"{labels[1]} alone (two-sided sign test on them: p = {episodes['sign_test_p']:.2g}).",
               ""]
     if comparison["checks"]:
         lines += [f"| check | task | {labels[0]} | {labels[1]} |", "|---|---|---|---|"]

@@ -530,13 +530,15 @@ def test_compare_runs(tmp_path, monkeypatch, capsys):
     assert "Both runs together: Avg 53.7%, the two runs 7.4 points apart." in table
     assert "Per task: 39 of 50 tasks within one episode in ten of each other; 11 three or more episodes apart: " \
            "basketball-v3 (50.0% -> 80.0%)," in table
-    assert "466 of 500 end the same way; 1 are solved by run 1 alone, 33 by run 2 alone." in table
+    assert "466 of 500 end the same way; 1 are solved by run 1 alone, 33 by run 2 alone (two-sided sign test on " \
+           "them: p = 4.1e-09)." in table
     assert "| reach-v3 | 50.0% | 40.0% |" in table
     # a check both runs made is paired; one made by a single run is not
     assert "| language swap: told its own instruction / the opposite task's | drawer-open-v3 | 90.0% / 10.0% | " \
            "100.0% / 20.0% |" in table and "paraphrase:" not in table
     figures = json.loads((tmp_path / "runs.json").read_text())
-    assert figures["episodes"] == {"same": 466, "first_only": 1, "second_only": 33, "total": 500}
+    assert figures["episodes"] == {"same": 466, "first_only": 1, "second_only": 33, "total": 500,
+                                   "sign_test_p": pytest.approx(2 * (1 + 34) / 2**34)}  # 2 (C(34, 0) + C(34, 1)) / 2^34
     assert figures["labels"] == ["run 1", "run 2"] and figures["tasks"]["reach-v3"] == [0.5, 0.4]
     evals = lambda r: r["policies"]["rt1"]["eval"]["default"]  # noqa: E731
     with pytest.raises(ValueError, match=r"not the same study: they differ in \['steps'\]$"):
