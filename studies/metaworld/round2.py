@@ -4,8 +4,9 @@
     python studies/metaworld/round2.py --table-only                       # only rewrite the arms table
 
 Each arm is ``metaworld_multitask.py`` with the common part (``COMMON``) and the arm's flags (``ARMS``), cached
-under ``--cache``/ARM and run one stage at a time (record, train, eval). Every stage is resumable, and a
-finished one is not redone, so the same command continues wherever a run stopped. The arms table
+under ``--cache``/ARM and run one stage at a time (record, train, eval; training in legs, ``leg_steps``, so that
+no stage takes more than ~2.5 h). Every stage is resumable, and a finished one is not redone, so the same
+command continues wherever a run stopped. The arms table
 (``arms.md``, ``arms.json``) is rewritten after every stage, from the arms' own ``results.json``.
 
 The verdict on an arm, against ``base``: it **pays** when its mean success over the 16 tasks beats base's by
@@ -48,7 +49,10 @@ SUBSET = [t for members in GROUPS.values() for t in members]
 SHARED = ["--config", str(REPO / "configs/metaworld_mt50.json"), "--episodes", "50", "--record-max-steps", "500",
           "--eval-max-steps", "500", "--eval-first-seed", "100000", "--policies", "rt1", "--eval-jobs", "2",
           "--act-check", "assembly-v3"]  # the arms' and the full run's
-COMMON = [*SHARED, "--eval-episodes", "20", "--steps", "10000"]  # every arm's
+COMMON = [*SHARED, "--eval-episodes", "20"]  # every arm's
+ARM_STEPS = 10_000  # every arm's training
+LEG_STEPS = 10_000  # a training leg of the config's frames at 96 px: ~2.2 h here, so a stage stays under 2.5 h
+CONFIG_FRAMES = json.loads((REPO / "configs/metaworld_mt50.json").read_text())["policy"]["n_obs_steps"]
 ARMS = {  # name -> (what changes, its flags on top of COMMON, whose recording it trains on)
     "base": ("round 1's recipe (`--render flat`)", ["--render", "flat"], "base"),
     "shadows": ("shadows on (1024-texel map; reflections and multisampling off)", ["--render", "shadows"], "shadows"),
@@ -75,12 +79,27 @@ PARAPHRASES = ["drawer-open-v3=pull the drawer out", "button-press-topdown-v3=pu
                "window-close-v3=slide the window shut"]  # round 1's run 2
 
 
-def arm_command(arm: str, cache: Path, results: Path, until: str) -> list[str]:
-    """``metaworld_multitask.py``'s arguments for one stage of ``arm``."""
+def arm_command(arm: str, cache: Path, results: Path, until: str, steps: int = ARM_STEPS) -> list[str]:
+    """``metaworld_multitask.py``'s arguments for one stage of ``arm`` (a training leg: to ``steps``)."""
     _, flags, recording = ARMS[arm]
     extend = [] if recording == arm else ["--extend-recording", str(cache / recording / "dataset")]
     return ["--tasks", *SUBSET, "--out", str(cache / arm), "--results", str(results / arm), *COMMON, *flags,
-            *extend, "--until", until]
+            *extend, "--steps", str(steps), "--until", until]
+
+
+def leg_steps(flags: list[str]) -> int:
+    """Steps of one training leg under ``flags``: ``LEG_STEPS``, fewer in proportion to what a sample costs
+    beyond the config's (its frames, and their pixels under ``--size``), in whole thousands."""
+    opts = options(flags)
+    frames = int(opts.get("--rt1-arg=--policy.n_obs_steps", [f"={CONFIG_FRAMES}"])[0].rsplit("=", 1)[1])
+    size = int(opts.get("--size", ["--size", "96"])[1])
+    cost = frames / CONFIG_FRAMES * (size / 96) ** 2
+    return max(1000, int(LEG_STEPS / cost) // 1000 * 1000)
+
+
+def legs(steps: int, leg: int) -> list[int]:
+    """The step each training leg ends at: every ``leg`` steps, the last at ``steps``."""
+    return [*range(leg, steps, leg), steps]
 
 
 def options(flags: list[str]) -> dict[str, list[str]]:
@@ -121,12 +140,12 @@ def recipe(table: dict) -> tuple[list[str], list[str]] | str:
 
 
 def full_command(flags: list[str], cache: Path, results: Path, stage: str, steps: int,
-                 mt50_recording: Path = MT50_RECORDING) -> list[str]:
+                 mt50_recording: Path = MT50_RECORDING, leg_end: int | None = None) -> list[str]:
     """``metaworld_multitask.py``'s arguments for one stage of the full run with the recipe ``flags``: all fifty
-    tasks, ``steps`` steps under a cosine learning rate (1000 warm-up steps, down to 0.1x over the whole run),
-    10 unseen seeds a task; the stage ``hard_20_seeds`` evaluates the hard and very-hard groups on 20 into
-    ``results``/full_hard_20_seeds. A recipe with base's recording settings trains on a copy of
-    ``mt50_recording`` when it is finished."""
+    tasks, ``steps`` steps under a cosine learning rate (1000 warm-up steps, down to 0.1x over the whole run;
+    a training leg stops at ``leg_end``), 10 unseen seeds a task; the stage ``hard_20_seeds`` evaluates the
+    hard and very-hard groups on 20 into ``results``/full_hard_20_seeds. A recipe with base's recording
+    settings trains on a copy of ``mt50_recording`` when it is finished."""
     same_recording = {k: v for k, v in options(flags).items() if k in RECORDING_OPTIONS} == {
         k: v for k, v in options(ARMS["base"][1]).items() if k in RECORDING_OPTIONS}
     extend = (["--extend-recording", str(mt50_recording)]
@@ -139,7 +158,7 @@ def full_command(flags: list[str], cache: Path, results: Path, stage: str, steps
         folder, evaluation = "full_hard_20_seeds", ["--eval-episodes", "20", "--eval-groups", "hard", "very_hard"]
     checks = ["--seen-configs", "10", "--heldout-demos", "2", "--fit-every", "10000", "--paraphrase", *PARAPHRASES]
     return ["--tasks", "mt50", "--out", str(cache / "full"), "--results", str(results / folder), *SHARED, *flags,
-            *extend, "--steps", str(steps), "--save-every", "1000", *schedule, *evaluation, *checks,
+            *extend, "--steps", str(leg_end or steps), "--save-every", "1000", *schedule, *evaluation, *checks,
             "--until", "eval" if stage == "hard_20_seeds" else stage]
 
 
@@ -203,6 +222,8 @@ def arms_table(results_dir: Path, floor: float) -> dict:
         results = json.loads(path.read_text())
         evals = subset_evals(results)
         done = "eval" if evals else "train" if results.get("policies", {}).get("rt1") else "record"
+        if done == "train" and results.get("steps", ARM_STEPS) < ARM_STEPS:  # a leg of it
+            done = f"train to {results.get('steps'):,} of {ARM_STEPS:,} steps"
         row = {"stage_done": done, "cost": arm_cost(results)}
         if evals:
             row.update(score_arm(evals, base if arm != "base" else None, floor))
@@ -325,28 +346,34 @@ def main() -> None:
             print(reason, flush=True)
             continue
         for stage in STAGES[: STAGES.index(args.until) + 1]:
-            command = arm_command(arm, args.cache, args.results, stage)
-            study_parser().parse_args(command)  # a bad arm fails here, before anything runs
-            if args.print_only:
-                print("python " + script + " " + " ".join(command), flush=True)
-                continue
-            (args.cache / arm).mkdir(parents=True, exist_ok=True)
-            cli("python", script, *command, log=args.cache / arm / f"{stage}.log", echo=True)
-            table = with_full(arms_table(args.results, floor), args.full_steps)
-            write_table(table, args.results)
+            ends = legs(ARM_STEPS, leg_steps(ARMS[arm][1])) if stage == "train" else [ARM_STEPS]
+            for end in ends:
+                command = arm_command(arm, args.cache, args.results, stage, end)
+                study_parser().parse_args(command)  # a bad arm fails here, before anything runs
+                if args.print_only:
+                    print("python " + script + " " + " ".join(command), flush=True)
+                    continue
+                (args.cache / arm).mkdir(parents=True, exist_ok=True)
+                name = stage if end == ARM_STEPS else f"{stage}_{end}"
+                cli("python", script, *command, log=args.cache / arm / f"{name}.log", echo=True)
+                table = with_full(arms_table(args.results, floor), args.full_steps)
+                write_table(table, args.results)
     if not args.full_steps or args.until != "eval":
         return
     if "waits" in table["full"]:
         print(table["full"]["waits"], flush=True)
         return
+    flags, total = table["full"]["flags"], args.full_steps
     for stage in FULL_STAGES:
-        command = full_command(table["full"]["flags"], args.cache, args.results, stage, args.full_steps)
-        study_parser().parse_args(command)
-        if args.print_only:
-            print("python " + script + " " + " ".join(command), flush=True)
-            continue
-        (args.cache / "full").mkdir(parents=True, exist_ok=True)
-        cli("python", script, *command, log=args.cache / "full" / f"{stage}.log", echo=True)
+        for end in legs(total, leg_steps(flags)) if stage == "train" else [total]:
+            command = full_command(flags, args.cache, args.results, stage, total, leg_end=end)
+            study_parser().parse_args(command)
+            if args.print_only:
+                print("python " + script + " " + " ".join(command), flush=True)
+                continue
+            (args.cache / "full").mkdir(parents=True, exist_ok=True)
+            name = stage if end == total else f"{stage}_{end}"
+            cli("python", script, *command, log=args.cache / "full" / f"{name}.log", echo=True)
 
 
 if __name__ == "__main__":

@@ -127,10 +127,12 @@ def test_print_only_lists_every_stage_and_waits_for_crop(tmp_path, monkeypatch, 
                                       f"--results={tmp_path / 'r'}"])
     round2.main()
     lines = capsys.readouterr().out.splitlines()
-    assert len(lines) == 3 * 6 + 2 and lines[-2] == "size128 runs once crop pays (crop: not scored)"
+    assert len(lines) == 3 * 6 + 1 + 2 and lines[-2] == "size128 runs once crop pays (crop: not scored)"
     assert lines[-1] == ("the full run waits until every arm is scored (not yet: base, shadows, noise, history, crop, "
                          "size128)")
-    assert all(line.endswith(f"--until {stage}") for line, stage in zip(lines[:-2], round2.STAGES * 6, strict=True))
+    stages = [*["record", "train", "eval"] * 3, "record", "train", "train", "eval", *["record", "train", "eval"] * 2]
+    assert [line.rsplit(" ", 1)[1] for line in lines[:-2]] == stages  # history (4 frames) trains in two legs
+    assert [line.split("--steps ")[1].split()[0] for line in lines[9:13]] == ["10000", "5000", "10000", "10000"]
     assert not (tmp_path / "r").exists() and not (tmp_path / "c").exists()  # nothing ran, nothing written
 
 
@@ -193,11 +195,41 @@ def test_print_only_goes_on_to_the_full_run_once_the_arms_are_scored(tmp_path, m
                                       f"--results={tmp_path / 'r'}", "--full-steps=500"])
     round2.main()
     lines = capsys.readouterr().out.splitlines()
-    assert lines[3 * 6] == "size128 runs once crop pays (crop: no clear change)"
-    full = lines[3 * 6 + 1:]
+    assert lines[3 * 6 + 1] == "size128 runs once crop pays (crop: no clear change)"
+    full = lines[3 * 6 + 2:]
     assert len(full) == 5 and all("--tasks mt50" in line and "--steps 500" in line for line in full)
     assert not (tmp_path / "c").exists() and not (tmp_path / "r/arms.md").exists()
     table = round2.with_full(round2.arms_table(tmp_path / "r", 0.05), 500)
     assert table["full"] == {"flags": ["--render", "flat"], "arms": [], "steps": 500}
     round2.write_table(table, tmp_path / "r")
     assert "the arms that paid: none (base's recipe)" in (tmp_path / "r/arms.md").read_text()
+
+
+def test_training_runs_in_legs_that_keep_a_stage_under_two_and_a_half_hours(tmp_path, monkeypatch, capsys):
+    # a leg is 10,000 steps of the config's 2 frames at 96 px (~2.2 h here), fewer as a sample costs more
+    assert round2.CONFIG_FRAMES == 2 and round2.legs(10_000, 10_000) == [10_000]
+    assert round2.legs(60_000, 10_000) == [10_000, 20_000, 30_000, 40_000, 50_000, 60_000]
+    assert round2.legs(10_000, 3000) == [3000, 6000, 9000, 10_000] and round2.legs(500, 10_000) == [500]
+    assert {arm: round2.leg_steps(flags) for arm, (_, flags, _) in round2.ARMS.items()} == {
+        "base": 10_000, "shadows": 10_000, "noise": 10_000, "history": 5000, "state": 10_000, "crop": 10_000,
+        "size128": 5000}  # 128 px: 1.78x the pixels
+    assert round2.leg_steps(["--rt1-arg=--policy.n_obs_steps=6", "--size", "128"]) == 1000  # 5.3x: at least 1000
+    # the full run: each leg continues the one schedule (decay over all 60,000 steps) to its own end
+    ends = [study_parser().parse_args(round2.full_command(["--render", "flat"], tmp_path / "c", tmp_path / "r",
+                                                          "train", 60_000, tmp_path, leg_end=end))
+            for end in round2.legs(60_000, 10_000)]
+    assert [a.steps for a in ends] == [10_000, 20_000, 30_000, 40_000, 50_000, 60_000]
+    assert all("--policy.scheduler_decay_steps=60000" in a.rt1_args for a in ends)
+    write(tmp_path / "legs", "history", {"steps": 5000, "recording": {"wall_s": 0.0}, "wall_s": {"train": {"rt1": 1.0}},
+                                         "policies": {"rt1": {"eval": {}}}})  # its first leg done
+    history = round2.arms_table(tmp_path / "legs", 0.05)["arms"]["history"]
+    assert history["stage_done"] == "train to 5,000 of 10,000 steps"
+    for arm in ("base", "shadows", "noise", "history", "state", "crop"):
+        write(tmp_path / "r", arm, study_results({t: [True] * 10 + [False] * 10 for t in round2.SUBSET}))
+    monkeypatch.setattr(sys, "argv", ["round2.py", "--print-only", f"--cache={tmp_path / 'c'}",
+                                      f"--results={tmp_path / 'r'}"])
+    round2.main()
+    full = capsys.readouterr().out.splitlines()[3 * 6 + 2:]
+    assert [line.split("--until ")[1] for line in full] == ["record", *["train"] * 6, "eval", "checks", "eval"]
+    assert [line.split("--steps ")[1].split()[0] for line in full[1:8]] == [
+        "10000", "20000", "30000", "40000", "50000", "60000", "60000"]
