@@ -51,7 +51,7 @@ SHARED = ["--config", str(REPO / "configs/metaworld_mt50.json"), "--episodes", "
           "--act-check", "assembly-v3"]  # the arms' and the full run's
 COMMON = [*SHARED, "--eval-episodes", "20"]  # every arm's
 ARM_STEPS = 10_000  # every arm's training
-LEG_STEPS = 10_000  # a training leg of the config's frames at 96 px: ~2.2 h here, so a stage stays under 2.5 h
+LEG_STEPS = 10_000  # a training leg of the config's frames at 96 px: 83 min here, so a stage stays under 2.5 h
 CONFIG_FRAMES = json.loads((REPO / "configs/metaworld_mt50.json").read_text())["policy"]["n_obs_steps"]
 ARMS = {  # name -> (what changes, its flags on top of COMMON, whose recording it trains on)
     "base": ("round 1's recipe (`--render flat`)", ["--render", "flat"], "base"),
