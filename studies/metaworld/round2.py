@@ -321,6 +321,19 @@ def waits(arm: str, asked: list[str] | None, table: dict) -> str | None:
     return None if verdict == "pays" else f"{arm} runs once {AFTER[arm]} pays ({AFTER[arm]}: {verdict or 'not scored'})"
 
 
+def run_stage(command: list[str], log: Path, print_only: bool) -> bool:
+    """Run one stage's ``metaworld_multitask.py`` ``command``, logging to ``log``.log (checked against the
+    study's parser first, so a bad command fails before anything runs), or only print it; True when it ran."""
+    study_parser().parse_args(command)
+    script = str(Path(__file__).parent / "metaworld_multitask.py")
+    if print_only:
+        print("python " + script + " " + " ".join(command), flush=True)
+        return False
+    log.parent.mkdir(parents=True, exist_ok=True)
+    cli("python", script, *command, log=log.with_name(log.name + ".log"), echo=True)
+    return True
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--arms", nargs="+", choices=list(ARMS), help="the arms to run (default: all, in order)")
@@ -339,7 +352,6 @@ def main() -> None:
         write_table(table, args.results)
     if args.table_only:
         return
-    script = str(Path(__file__).parent / "metaworld_multitask.py")
     for arm in [a for a in ARMS if a in (args.arms or ARMS)]:
         reason = waits(arm, args.arms, table)
         if reason:
@@ -348,14 +360,10 @@ def main() -> None:
         for stage in STAGES[: STAGES.index(args.until) + 1]:
             ends = legs(ARM_STEPS, leg_steps(ARMS[arm][1])) if stage == "train" else [ARM_STEPS]
             for end in ends:
-                command = arm_command(arm, args.cache, args.results, stage, end)
-                study_parser().parse_args(command)  # a bad arm fails here, before anything runs
-                if args.print_only:
-                    print("python " + script + " " + " ".join(command), flush=True)
-                    continue
-                (args.cache / arm).mkdir(parents=True, exist_ok=True)
                 name = stage if end == ARM_STEPS else f"{stage}_{end}"
-                cli("python", script, *command, log=args.cache / arm / f"{name}.log", echo=True)
+                if not run_stage(arm_command(arm, args.cache, args.results, stage, end), args.cache / arm / name,
+                                 args.print_only):
+                    continue
                 table = with_full(arms_table(args.results, floor), args.full_steps)
                 write_table(table, args.results)
     if not args.full_steps or args.until != "eval":
@@ -366,14 +374,9 @@ def main() -> None:
     flags, total = table["full"]["flags"], args.full_steps
     for stage in FULL_STAGES:
         for end in legs(total, leg_steps(flags)) if stage == "train" else [total]:
-            command = full_command(flags, args.cache, args.results, stage, total, leg_end=end)
-            study_parser().parse_args(command)
-            if args.print_only:
-                print("python " + script + " " + " ".join(command), flush=True)
-                continue
-            (args.cache / "full").mkdir(parents=True, exist_ok=True)
             name = stage if end == total else f"{stage}_{end}"
-            cli("python", script, *command, log=args.cache / "full" / f"{name}.log", echo=True)
+            run_stage(full_command(flags, args.cache, args.results, stage, total, leg_end=end),
+                      args.cache / "full" / name, args.print_only)
 
 
 if __name__ == "__main__":

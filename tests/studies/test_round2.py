@@ -206,7 +206,7 @@ def test_print_only_goes_on_to_the_full_run_once_the_arms_are_scored(tmp_path, m
 
 
 def test_training_runs_in_legs_that_keep_a_stage_under_two_and_a_half_hours(tmp_path, monkeypatch, capsys):
-    # a leg is 10,000 steps of the config's 2 frames at 96 px (~2.2 h here), fewer as a sample costs more
+    # a leg is 10,000 steps of the config's 2 frames at 96 px (83 min here), fewer as a sample costs more
     assert round2.CONFIG_FRAMES == 2 and round2.legs(10_000, 10_000) == [10_000]
     assert round2.legs(60_000, 10_000) == [10_000, 20_000, 30_000, 40_000, 50_000, 60_000]
     assert round2.legs(10_000, 3000) == [3000, 6000, 9000, 10_000] and round2.legs(500, 10_000) == [500]
