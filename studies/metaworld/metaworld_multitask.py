@@ -784,9 +784,12 @@ def write_results(results: dict, results_dir: Path) -> None:
 
     def cell(name: str, setting: str, task: str) -> str:
         e = results["policies"][name]["eval"].get(setting, {}).get(task)
-        return f"{round(e['success'] * e['episodes'])}/{e['episodes']}" if e else "not run yet"
+        if e:
+            return f"{round(e['success'] * e['episodes'])}/{e['episodes']}"
+        return "not run yet" if task in evaluated else "outside --eval-groups"
 
     ev, size = results["eval"], results["size"]
+    evaluated = tasks_to_evaluate(tasks, ev.get("groups"))
     first = ev.get("first_seed", EVAL_SEED)
     lines = [f"Success on seeds {first}-{first + ev['episodes'] - 1} (no demonstration used them), "
              f"episodes capped at {ev['max_steps']} steps for every policy, frames {size}x{size}"
@@ -883,7 +886,7 @@ def write_results(results: dict, results_dir: Path) -> None:
     width = 0.8 / max(len(cols), 1)
     for k, (name, setting, label) in enumerate(cols):  # a column keeps its slot and colour while others run
         evals = results["policies"][name]["eval"].get(setting, {})
-        if not evals:  # not evaluated yet: no bars and no legend entry (results.md says "not run yet")
+        if not evals:  # not evaluated: no bars and no legend entry (results.md says why)
             continue
         xs = [i + (k - (len(cols) - 1) / 2) * width for i, t in enumerate(tasks) if t in evals]
         axes[0].bar(xs, [evals[t]["success"] for t in tasks if t in evals], width, label=label, color=f"C{k}")
@@ -1105,7 +1108,7 @@ def main() -> None:
                "batch_size": args.batch_size, "seed": args.seed, "size": args.size, "crop": args.crop,
                "rt1_args": list(args.rt1_args or []),
                "eval": {"episodes": args.eval_episodes, "max_steps": args.eval_max_steps,
-                        "first_seed": args.eval_first_seed},
+                        "first_seed": args.eval_first_seed, "groups": args.eval_groups},
                "recording": recording, "demonstration_grasps": demonstration_grasps(dataset, recording),
                "policies": {},
                "wall_s": {"record": recording["wall_s"], "train": {}, "eval": {}}}

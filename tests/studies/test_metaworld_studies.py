@@ -378,10 +378,11 @@ def test_mt50_is_scored_by_difficulty_group_as_published(tmp_path):
         assert plot.width > 4.5 * plot.height  # (ten tasks and the scaling panel: ~4)
 
 
-def test_evaluation_split_by_difficulty_group():
+def test_evaluation_split_by_difficulty_group(tmp_path):
     """``--eval-groups`` splits the evaluation stage by group; a group not wholly among the tasks is a
-    one-line error naming the groups there are."""
-    from metaworld_multitask import _mt50, difficulty_groups, tasks_to_evaluate
+    one-line error naming the groups there are. The results table tells a task outside the groups from one
+    still to run."""
+    from metaworld_multitask import _mt50, difficulty_groups, tasks_to_evaluate, write_results
 
     tasks = _mt50()
     groups = difficulty_groups(tasks)
@@ -393,6 +394,25 @@ def test_evaluation_split_by_difficulty_group():
     with pytest.raises(SystemExit, match="here none") as error:
         tasks_to_evaluate(["reach-v3", "push-v3"], ["easy"])  # MT10 holds no whole group
     assert "\n" not in str(error.value)
+
+    done = {t: {"success": 0.5, "episodes": 20, "wall_s": 1, "successes": [True, False] * 10,
+                "max_rewards": [10.0, 1.0] * 10} for t in groups["hard"]}  # very hard still running
+    results = {"tasks": tasks, "instructions": {t: t for t in tasks}, "steps": 2, "batch_size": 2, "seed": 1,
+               "size": 64, "eval": {"episodes": 20, "max_steps": 500, "first_seed": 10_000,
+                                    "groups": ["hard", "very_hard"]},
+               "recording": {"tasks": {}, "shadows": False, "multisampling": False},
+               "policies": {"rt1": {"label": "RT-1", "train_wall_s": 1.0, "loss_curve": [(1, 5.0)],
+                                    "loss_name": "token cross-entropy", "eval": {"default": done}}},
+               "wall_s": {"record": 1.0, "train": {"rt1": 1.0}, "eval": {"rt1/default": 1.0}}}
+    write_results(results, tmp_path / "res")
+    table = (tmp_path / "res/results.md").read_text()
+    assert "| reach-v3 | reach-v3 | - | outside --eval-groups |" in table
+    assert "| assembly-v3 | assembly-v3 | - | 10/20 |" in table
+    assert "| shelf-place-v3 | shelf-place-v3 | - | not run yet |" in table
+    assert "| **hard (6 tasks)** | | | **50%** |" in table
+    del results["eval"]["groups"]  # results written before the field existed: every task is to be run
+    write_results(results, tmp_path / "old")
+    assert "| reach-v3 | reach-v3 | - | not run yet |" in (tmp_path / "old/results.md").read_text()
 
 
 def test_evaluations_at_once_share_the_cores(monkeypatch):
