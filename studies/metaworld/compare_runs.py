@@ -16,7 +16,14 @@ import json
 import statistics
 from pathlib import Path
 
-from metaworld_multitask import difficulty_groups, group_success, mean_success, spearman, study_identity
+from metaworld_multitask import (
+    all_four_groups,
+    difficulty_groups,
+    group_success,
+    mean_success,
+    spearman,
+    study_identity,
+)
 from paired import paired_episodes, sign_test
 
 CLOSE = 0.1  # one episode in ten
@@ -105,11 +112,11 @@ def report(comparison: dict, labels: list[str], results: dict) -> list[str]:
              f"| | {labels[0]} | {labels[1]} | difference (points) |", "|---|---|---|---|"]
     a, b = comparison["scores"]
     rows = [(f"{g.replace('_', ' ')} ({len(m)} tasks)", g) for g, m in groups.items()]
-    if groups:
+    if all_four_groups(groups):
         rows.append(("**Avg (mean of the group scores, as published)**", "group_mean"))
     rows.append(("mean over tasks (pooled)", "pooled"))
     lines += [f"| {name} | {pct(a[k])} | {pct(b[k])} | {diff(a[k], b[k])} |" for name, k in rows]
-    if groups:
+    if all_four_groups(groups):
         both, apart = (a["group_mean"] + b["group_mean"]) / 2, abs(b["group_mean"] - a["group_mean"])
         lines += ["", f"Both runs together: Avg {pct(both)}, the two runs {100 * apart:.1f} points apart."]
     per_task, n = comparison["tasks"], len(comparison["tasks"])

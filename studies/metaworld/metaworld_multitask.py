@@ -525,12 +525,20 @@ def tasks_to_evaluate(tasks: list[str], eval_groups: list[str] | None) -> set[st
     return {t for g in eval_groups for t in groups[g]}
 
 
+def all_four_groups(groups: dict[str, list[str]]) -> bool:
+    """Whether ``groups`` (``difficulty_groups``) are all of MT50's four: the published "Avg", the mean of the
+    group means, is defined only then (on a subset it would weigh other groups)."""
+    from lerobot.envs.metaworld import DIFFICULTY_TO_TASKS
+
+    return set(groups) == {g for g, members in DIFFICULTY_TO_TASKS.items() if members}
+
+
 def group_success(evals: dict, groups: dict[str, list[str]]) -> dict:
     """Each group's mean success and, as published MT50 tables score it ("Avg"), the plain mean of the group
-    means (not of the tasks); None where a group is not fully evaluated yet."""
+    means (not of the tasks); None where a group is not fully evaluated yet, or the groups are not all four."""
     per_group = {group: mean_success(evals, members) for group, members in groups.items()}
     done = [m for m in per_group.values() if m is not None]
-    group_mean = sum(done) / len(done) if groups and len(done) == len(groups) else None
+    group_mean = sum(done) / len(done) if all_four_groups(groups) and len(done) == len(groups) else None
     return {"groups": per_group, "group_mean": group_mean}
 
 
@@ -569,7 +577,7 @@ def published_comparison(results: dict, cols: list[tuple[str, str, str]], groups
     lines = ["", "Beside the published MT50 scores (percent; \"Avg\" is the mean of the four group scores; "
              "published: 50 demonstrations and 10 episodes per task):", "",
              "| policy | " + " | ".join(f"{g.replace('_', ' ')} ({len(m)})" for g, m in groups.items())
-             + " | Avg | pooled over 50 |", "|---|" + "---|" * (len(names) + 1)]
+             + f" | Avg | pooled over {len(results['tasks'])} |", "|---|" + "---|" * (len(names) + 1)]
     for method, scores in PUBLISHED_MT50.items():
         lines.append(f"| {method} (published) | " + " | ".join(pct(scores.get(n)) for n in names) + " | - |")
     for name, setting, label in cols:
@@ -812,7 +820,7 @@ def write_results(results: dict, results_dir: Path) -> None:
     for group, members in groups.items():
         lines.append(f"| **{group.replace('_', ' ')} ({len(members)} tasks)** | | |" + "".join(
             shown(results["policies"][n]["group_success"][s]["groups"][group]) for n, s, _ in cols))
-    if groups:
+    if all_four_groups(groups):
         lines.append("| **mean of the group means (published \"Avg\")** | | |" + "".join(
             shown(results["policies"][n]["group_success"][s]["group_mean"]) for n, s, _ in cols))
     if groups:

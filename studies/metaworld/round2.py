@@ -264,7 +264,8 @@ def write_table(table: dict, results_dir: Path) -> None:
              f"RT-1 on 16 tasks, 10,000 steps, each arm evaluated on 20 unseen seeds a task (the same seeds in every "
              f"arm). Verdict against `base`: the 16-task mean moves by more than {pct(table['noise_floor'])} points "
              f"(round 1's two runs of one command, on these tasks) and the paired episodes favour it in a sign test "
-             f"(p < {table['significance']}).", "",
+             f"(p < {table['significance']}). An arm's evaluation hours add up its tasks' evaluations, which ran "
+             f"{COMMON[COMMON.index('--eval-jobs') + 1]} at a time.", "",
              "| arm | what changes | 16 tasks | " + " | ".join(GROUPS) + " | vs base | episodes won / lost | p "
              "| verdict | record / train / eval (h) | extra h to make, points per extra h |",
              "|---|---|---|" + "---|" * len(GROUPS) + "---|---|---|---|---|---|"]

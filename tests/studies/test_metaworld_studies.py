@@ -45,7 +45,7 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     results = json.loads((tmp_path / "res/results.json").read_text())
     assert results["recording"]["tasks"]["reach-v3"]["episodes"] == 2
     assert results["crop"] == results["recording"]["crop"] == [80, 100, 320, 320]
-    assert results["eval"] == {"episodes": 1, "max_steps": 4, "first_seed": 10_000}
+    assert results["eval"] == {"episodes": 1, "max_steps": 4, "first_seed": 10_000, "groups": None}
     for name, settings in (("rt1", ["default"]), ("act", ["chunk", "ensemble"]), ("diffusion", ["n8", "n2"])):
         entry = results["policies"][name]
         assert list(entry["eval"]) == settings and len(entry["loss_curve"]) >= 1
@@ -340,6 +340,9 @@ def test_mt50_is_scored_by_difficulty_group_as_published(tmp_path):
     assert scored["groups"] == pytest.approx({"easy": 1.0, "medium": 0.0, "hard": 0.05, "very_hard": 0.0})
     assert scored["group_mean"] == pytest.approx(0.2625)
     assert group_success({t: evals[t] for t in tasks[:-1]}, groups)["group_mean"] is None  # one task still running
+    two = {g: groups[g] for g in ("hard", "very_hard")}  # a subset's groups: no "Avg" (it needs all four)
+    assert group_success(evals, two) == {"groups": {"hard": pytest.approx(0.05), "very_hard": 0.0},
+                                         "group_mean": None}
     results = {"tasks": tasks, "instructions": {t: t for t in tasks}, "steps": 2, "batch_size": 2, "seed": 1,
                "size": 64, "eval": {"episodes": 10, "max_steps": 500, "first_seed": 10_000},
                "recording": {"tasks": {"assembly-v3": {"episodes": 50, "expert_failures_skipped": 2}},
@@ -360,6 +363,14 @@ def test_mt50_is_scored_by_difficulty_group_as_published(tmp_path):
     assert "rendered without shadows, reflections or multisampling in recording and evaluation alike" in table
     assert "| **mean over tasks (pooled)** | | | **57%** |" in table
     assert "| **easy (28 tasks)** | | | **100%** |" in table and "| **very hard (5 tasks)** | | | **0%** |" in table
+    assert "| **mean of the group means (published \"Avg\")** | | | **26%** |" in table
+    subset = [*groups["hard"], *groups["very_hard"]]  # the hard and very-hard groups alone: no "Avg"
+    write_results({**results, "tasks": subset, "seen_configs": None, "policies": {"rt1": {
+        **results["policies"]["rt1"], "eval": {"default": {t: evals[t] for t in subset}}}}}, tmp_path / "subset")
+    on_subset = (tmp_path / "subset/results.md").read_text()
+    assert "mean of the group means" not in on_subset
+    assert "| policy | hard (6) | very hard (5) | Avg | pooled over 11 |" in on_subset
+    assert "| **RT-1, here** | 5.0 | 0.0 | - | 2.7 |" in on_subset
     assert '| **mean of the group means (published "Avg")** | | | **26%** |' in table
     # beside the published table: SmolVLA-0.45B's groups, the others' Avg alone, then this run's row
     assert "| SmolVLA-0.45B (published) | 82.5 | 41.8 | 45.0 | 60.0 | 57.3 | - |" in table
@@ -406,6 +417,7 @@ def test_evaluation_split_by_difficulty_group(tmp_path):
                "wall_s": {"record": 1.0, "train": {"rt1": 1.0}, "eval": {"rt1/default": 1.0}}}
     write_results(results, tmp_path / "res")
     table = (tmp_path / "res/results.md").read_text()
+    assert "| **RT-1, here** | - | - | 50.0 | - | - | - |" in table  # easy medium hard very-hard Avg pooled
     assert "| reach-v3 | reach-v3 | - | outside --eval-groups |" in table
     assert "| assembly-v3 | assembly-v3 | - | 10/20 |" in table
     assert "| shelf-place-v3 | shelf-place-v3 | - | not run yet |" in table

@@ -98,7 +98,7 @@ def test_arms_table_scores_each_arm_against_base(tmp_path):
     assert round2.waits("size128", ["size128"], table) is None and round2.waits("noise", None, table) is None
     round2.write_table(table, tmp_path)
     md = (tmp_path / "arms.md").read_text()
-    assert "more than 10.0 points" in md
+    assert "more than 10.0 points" in md and "its tasks' evaluations, which ran 2 at a time" in md
     assert "| `shadows` | shadows on" in md
     assert "| 70.0 | 70.0 | 70.0 | 70.0 | +20.0 | 64 / 0 | 0.000 | **pays** | 1.5 / 2.0 / 0.8 | +0.8, +26.7 |" in md
     assert "| 0.0 / 2.0 / 0.8 | +0.0, - (within a tenth) |" in md  # history
