@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 from lerobot.envs.metaworld import DIFFICULTY_TO_TASKS
@@ -323,15 +324,27 @@ def waits(arm: str, asked: list[str] | None, table: dict) -> str | None:
 
 
 def run_stage(command: list[str], log: Path, print_only: bool) -> bool:
-    """Run one stage's ``metaworld_multitask.py`` ``command``, logging to ``log``.log (checked against the
-    study's parser first, so a bad command fails before anything runs), or only print it; True when it ran."""
+    """Run one stage's ``metaworld_multitask.py`` ``command`` (checked against the study's parser first, so a
+    bad command fails before anything runs), or only print it; True when it ran. Its output is added to
+    ``log``.log under a line with the time, after that of the earlier runs: a stage that was finished when the
+    chain started again says so there, below the log of the run that did the work."""
     study_parser().parse_args(command)
     script = str(Path(__file__).parent / "metaworld_multitask.py")
     if print_only:
         print("python " + script + " " + " ".join(command), flush=True)
         return False
     log.parent.mkdir(parents=True, exist_ok=True)
-    cli("python", script, *command, log=log.with_name(log.name + ".log"), echo=True)
+    run, kept = log.with_name(log.name + ".running.log"), log.with_name(log.name + ".log")
+    try:
+        cli("python", script, *command, log=run, echo=True)
+    except SystemExit as failed:  # its message names the log: the one that is kept
+        raise SystemExit(str(failed).replace(str(run), str(kept))) from None
+    finally:
+        with kept.open("ab") as out:
+            out.write(f"===== {time.strftime('%Y-%m-%d %H:%M:%S')}\n".encode())
+            if run.exists():
+                out.write(run.read_bytes())
+                run.unlink()
     return True
 
 

@@ -233,3 +233,30 @@ def test_training_runs_in_legs_that_keep_a_stage_under_two_and_a_half_hours(tmp_
     assert [line.split("--until ")[1] for line in full] == ["record", *["train"] * 6, "eval", "checks", "eval"]
     assert [line.split("--steps ")[1].split()[0] for line in full[1:8]] == [
         "10000", "20000", "30000", "40000", "50000", "60000", "60000"]
+
+
+def test_a_stage_run_again_keeps_the_log_of_the_run_that_did_the_work(tmp_path, monkeypatch):
+    """The chain runs every stage again when it starts (a finished one only says so): each run's output is
+    added to the stage's log, so the recording's or training's own log survives a restart, and a failed run's
+    output is kept too."""
+    outputs = iter([b"recorded 50 demonstrations\n", b"already recorded\n", b"it broke\n"])
+
+    def fake_cli(name, *args, log, echo):
+        log.write_bytes(next(outputs))
+        if log.read_bytes() == b"it broke\n":
+            raise SystemExit(f"python failed; see {log}:\nit broke")
+        return 1.0
+
+    monkeypatch.setattr(round2, "cli", fake_cli)
+    command = round2.arm_command("base", tmp_path / "c", tmp_path / "r", "record")
+    assert round2.run_stage(command, tmp_path / "c/base/record", print_only=False)
+    assert round2.run_stage(command, tmp_path / "c/base/record", print_only=False)
+    with pytest.raises(SystemExit) as failed:
+        round2.run_stage(command, tmp_path / "c/base/record", print_only=False)
+    assert str(failed.value) == f"python failed; see {tmp_path / 'c/base/record.log'}:\nit broke"
+    log = (tmp_path / "c/base/record.log").read_text()
+    assert [line for line in log.splitlines() if not line.startswith("===== ")] == [
+        "recorded 50 demonstrations", "already recorded", "it broke"]
+    assert log.count("===== ") == 3 and sorted(p.name for p in (tmp_path / "c/base").iterdir()) == ["record.log"]
+    assert not round2.run_stage(command, tmp_path / "c/base/print", print_only=True)  # prints; writes nothing
+    assert not (tmp_path / "c/base/print.log").exists()
