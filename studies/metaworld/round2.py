@@ -6,7 +6,9 @@
 Each arm is ``metaworld_multitask.py`` with the common part (``COMMON``) and the arm's flags (``ARMS``), cached
 under ``--cache``/ARM and run one stage at a time (record, train, eval; training in legs, ``leg_steps``, so that
 no stage takes more than ~2.5 h). Every stage is resumable, and a finished one is not redone, so the same
-command continues wherever a run stopped. The arms table
+command continues wherever a run stopped; a finished arm (its committed ``results.json`` reports every task's
+evaluation) is not run again on a machine without its cache, but its recording is made again while another arm
+still needs it (``history`` and ``state`` train on ``base``'s). The arms table
 (``arms.md``, ``arms.json``) is rewritten after every stage, from the arms' own ``results.json``.
 
 The verdict on an arm, against ``base``: it **pays** when its mean success over the 16 tasks beats base's by
@@ -49,7 +51,8 @@ GROUPS = {  # the subset: LeRobot's 11 hard and very-hard tasks, and five medium
 SUBSET = [t for members in GROUPS.values() for t in members]
 SHARED = ["--config", str(REPO / "configs/metaworld_mt50.json"), "--episodes", "50", "--record-max-steps", "500",
           "--eval-max-steps", "500", "--eval-first-seed", "100000", "--policies", "rt1", "--eval-jobs", "2",
-          "--act-check", "assembly-v3"]  # the arms' and the full run's
+          "--act-check", "assembly-v3",
+          "--rt1-amp", "off"]  # the arms' and the full run's; float32 on any CPU, as base trained (Zen 3: no bf16)
 COMMON = [*SHARED, "--eval-episodes", "20"]  # every arm's
 ARM_STEPS = 10_000  # every arm's training
 LEG_STEPS = 10_000  # a training leg of the config's frames at 96 px: 83 min here, so a stage stays under 2.5 h
@@ -323,6 +326,27 @@ def waits(arm: str, asked: list[str] | None, table: dict) -> str | None:
     return None if verdict == "pays" else f"{arm} runs once {AFTER[arm]} pays ({AFTER[arm]}: {verdict or 'not scored'})"
 
 
+def scored_here(arm: str, results_dir: Path) -> bool:
+    """Whether ``results_dir``/ARM/results.json reports ``arm``'s evaluation of every subset task after its
+    ``ARM_STEPS`` steps: the arm is finished, whatever the cache still holds."""
+    path = results_dir / arm / "results.json"
+    if not path.exists():
+        return False
+    results = json.loads(path.read_text())
+    return results.get("steps", ARM_STEPS) == ARM_STEPS and subset_evals(results) is not None
+
+
+def reported(arm: str, stage: str, results_dir: Path) -> bool:
+    """Whether the chain skips ``arm``'s ``stage`` because its committed results already report it: every stage
+    of a finished arm (``scored_here``), but a recording while an arm still to finish trains on it. So a
+    machine without the cache (a new one) records again only what is still needed, and trains and evaluates
+    no finished arm again."""
+    if not scored_here(arm, results_dir):
+        return False
+    return stage != "record" or all(scored_here(other, results_dir) for other, (_, _, recording) in ARMS.items()
+                                    if recording == arm)
+
+
 def run_stage(command: list[str], log: Path, print_only: bool) -> bool:
     """Run one stage's ``metaworld_multitask.py`` ``command`` (checked against the study's parser first, so a
     bad command fails before anything runs), or only print it; True when it ran. Its output is added to
@@ -375,6 +399,10 @@ def main() -> None:
             ends = legs(ARM_STEPS, leg_steps(ARMS[arm][1])) if stage == "train" else [ARM_STEPS]
             for end in ends:
                 name = stage if end == ARM_STEPS else f"{stage}_{end}"
+                if reported(arm, stage, args.results):
+                    print(f"{arm} {name}: reported in {args.results / arm / 'results.json'}; not run again",
+                          flush=True)
+                    continue
                 if not run_stage(arm_command(arm, args.cache, args.results, stage, end), args.cache / arm / name,
                                  args.print_only):
                     continue

@@ -260,3 +260,29 @@ def test_a_stage_run_again_keeps_the_log_of_the_run_that_did_the_work(tmp_path, 
     assert log.count("===== ") == 3 and sorted(p.name for p in (tmp_path / "c/base").iterdir()) == ["record.log"]
     assert not round2.run_stage(command, tmp_path / "c/base/print", print_only=True)  # prints; writes nothing
     assert not (tmp_path / "c/base/print.log").exists()
+
+
+def test_a_new_machine_runs_no_finished_arm_again_but_records_what_other_arms_still_need(
+        tmp_path, monkeypatch, capsys):
+    """The committed results say which arms are finished; the cache (--cache) may be gone. A finished arm is
+    neither trained nor evaluated again, and its recording is made again only while an arm still to finish
+    trains on it (history and state on base's)."""
+    half = [True] * 10 + [False] * 10
+    write(tmp_path / "r", "base", study_results({t: half for t in round2.SUBSET}))
+    write(tmp_path / "r", "shadows", {**study_results({t: half for t in round2.SUBSET[:-1]}), "steps": 10_000})
+    monkeypatch.setattr(sys, "argv", ["round2.py", "--print-only", f"--cache={tmp_path / 'c'}",
+                                      f"--results={tmp_path / 'r'}", "--arms", "base", "shadows"])
+    round2.main()
+    lines = capsys.readouterr().out.splitlines()
+    reported = f"reported in {tmp_path / 'r/base/results.json'}; not run again"
+    assert lines[0].endswith("--until record") and f"--out {tmp_path / 'c/base'} " in lines[0]
+    assert lines[1:3] == [f"base train: {reported}", f"base eval: {reported}"]
+    assert [line.rsplit(" ", 1)[1] for line in lines[3:6]] == ["record", "train", "eval"]  # one task left to evaluate
+    assert lines[6:] == ["the full run waits until every arm is scored (not yet: shadows, noise, history, crop, "
+                         "size128)"]
+    assert not round2.reported("shadows", "eval", tmp_path / "r")
+    for arm in ("history", "state"):  # base's recording is needed no more
+        write(tmp_path / "r", arm, study_results({t: half for t in round2.SUBSET}))
+    assert round2.reported("base", "record", tmp_path / "r")
+    write(tmp_path / "r", "noise", {**study_results({t: half for t in round2.SUBSET}), "steps": 5000})
+    assert not round2.reported("noise", "train", tmp_path / "r")  # evaluated after another number of steps
