@@ -124,6 +124,33 @@ def rt1_amp(args: argparse.Namespace) -> tuple[str, ...]:
     return (*amp, *(args.rt1_args or ()))
 
 
+HOST_FLAGS = ("avx2", "avx512_bf16", "amx_tile")  # what decides a CPU's speed at RT-1 here (float32 or bf16)
+
+
+def host() -> str:
+    """This machine in a few words (its CPU, cores and vector units), e.g. "AMD EPYC, 2 cores, avx2 avx512_bf16":
+    what an hour measured here is an hour of."""
+    from lerobot_rt1.cpu_features import cpuinfo
+
+    flags = set((cpuinfo("flags") or "").split())
+    units = " ".join(f for f in HOST_FLAGS if f in flags) or "no avx2"
+    return f"{cpuinfo('model name') or 'unknown CPU'}, {os.cpu_count()} cores, {units}"
+
+
+def note_host(out: Path, stage: str) -> None:
+    """Say in ``out``/hosts.json that this machine did ``stage``'s work (the last one to work on it)."""
+    path = out / "hosts.json"
+    hosts = json.loads(path.read_text()) if path.exists() else {}
+    path.write_text(json.dumps({**hosts, stage: host()}, indent=1))
+
+
+def add_hosts(results: dict, out: Path) -> None:
+    """Add to ``results["hosts"]`` the machines that did the work under ``out`` (``note_host``); what earlier
+    outputs did names no host, and none is claimed for it."""
+    path = out / "hosts.json"
+    results["hosts"] = {**results.get("hosts", {}), **(json.loads(path.read_text()) if path.exists() else {})}
+
+
 def trained_use_amp(checkpoint: Path) -> bool:
     """Whether the policy saved in ``checkpoint`` was trained under bf16 autocast (``use_amp``)."""
     return json.loads((checkpoint / "config.json").read_text())["use_amp"]
@@ -213,6 +240,7 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
             saved = (out / "checkpoints/last/training_state/training_step.json").resolve().stat().st_mtime
             previous = leg_start.get("before", 0.0) + max(0.0, saved - leg_start["time"])
         started.write_text(json.dumps({"time": time.time(), "before": previous}))
+        note_host(out.parent, f"train/{out.name}")
         leg = out.parent / leg_log_name(out, done)
         config = out / "checkpoints/last/pretrained_model/train_config.json"
         wall = previous + cli("lerobot-train", f"--config_path={config}", "--resume=true", f"--steps={steps}",
@@ -231,6 +259,7 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
             f"--save_freq={save_freq}", f"--output_dir={out}", f"--seed={seed}", f"--log_freq={min(25, steps)}", *extra]
     out.parent.mkdir(parents=True, exist_ok=True)
     started.write_text(json.dumps({"time": time.time()}))
+    note_host(out.parent, f"train/{out.name}")
     wall = cli("lerobot-train", *args, log=log, echo=True)
     (out / "wall_s.json").write_text(json.dumps({"wall_s": wall}))
     record_schedule(out, steps, wall)
@@ -974,7 +1003,7 @@ def keep_reported(results: dict, previous: dict) -> None:
     for stage in ("train", "eval"):
         results["wall_s"][stage].update(previous.get("wall_s", {}).get(stage, {}))
     results.update({k: previous[k] for k in ("language_swap", "seen_vs_unseen", "paraphrase", "heldout_fit",
-                                             "act_full_frames", "scaling", "seen_configs")
+                                             "act_full_frames", "scaling", "seen_configs", "hosts")
                     if k in previous})
 
 
@@ -1099,6 +1128,7 @@ def main() -> None:
     if not (dataset / "recording_summary.json").exists():
         if dataset.exists():  # a recording that stopped: `record` continues from its last snapshot, if any
             shutil.rmtree(dataset)
+        note_host(args.out, "record")
         record(dataset, tasks, counts, args.size, max_steps=args.record_max_steps, seed=0, crop=args.crop,
                extend=args.extend_recording, **render_flags(args.render),
                action_noise=args.record_noise, noise_hold=args.record_noise_hold)
@@ -1121,6 +1151,7 @@ def main() -> None:
                "policies": {},
                "wall_s": {"record": recording["wall_s"], "train": {}, "eval": {}}}
     keep_reported(results, previous_results(args.results, results))
+    add_hosts(results, args.out)
     write_results(results, args.results)
     if args.until == "record":
         return
@@ -1138,6 +1169,7 @@ def main() -> None:
         else:
             continue
         results["wall_s"]["train"][name] = round(wall, 1)
+        add_hosts(results, args.out)
         reported = results["policies"].get(name, {}).get("eval", {})  # kept until evaluated again below
         curve = [(s, loss) for s, loss in training_losses(args.out / name, min(25, args.steps)) if s <= args.steps]
         results["policies"][name] = {"label": POLICIES[name]["label"], "train_wall_s": round(wall, 1),

@@ -228,7 +228,7 @@ def arms_table(results_dir: Path, floor: float) -> dict:
         done = "eval" if evals else "train" if results.get("policies", {}).get("rt1") else "record"
         if done == "train" and results.get("steps", ARM_STEPS) < ARM_STEPS:  # a leg of it
             done = f"train to {results.get('steps'):,} of {ARM_STEPS:,} steps"
-        row = {"stage_done": done, "cost": arm_cost(results)}
+        row = {"stage_done": done, "cost": arm_cost(results), "hosts": results.get("hosts", {})}
         if evals:
             row.update(score_arm(evals, base if arm != "base" else None, floor))
             if arm == "base":
@@ -246,11 +246,20 @@ def making_h(arm: str, arms: dict) -> float:
     return arms[ARMS[arm][2]]["cost"]["record_h"] + arms[arm]["cost"]["train_h"]
 
 
+def making_hosts(arm: str, arms: dict) -> tuple[str | None, str | None]:
+    """The machines that made ``arm``'s recording and did its training (None: not recorded)."""
+    return arms[ARMS[arm][2]]["hosts"].get("record"), arms[arm]["hosts"].get("train/rt1")
+
+
 def per_extra_hour(arm: str, arms: dict) -> dict:
     """What ``arm`` costs beyond base to make (``making_h``) and, where that is more than a tenth of base's, its
-    change in points per extra hour: whether a dearer recipe (a larger frame, shadows) pays for its CPU-hours."""
+    change in points per extra hour: whether a dearer recipe (a larger frame, shadows) pays for its CPU-hours.
+    Hours compare only where one machine made both (hosts ``differ`` otherwise: hosts differ ~2x)."""
     if ARMS[arm][2] not in arms:
         return {}
+    ours, theirs = making_hosts(arm, arms), making_hosts("base", arms)
+    if None in ours or ours != theirs:
+        return {"hosts_differ": True}
     extra = making_h(arm, arms) - making_h("base", arms)
     dear = extra > 0.1 * making_h("base", arms)
     return {"extra_h": extra, "points_per_extra_h": 100 * arms[arm]["change"] / extra if dear else None}
@@ -285,11 +294,15 @@ def write_table(table: dict, results_dir: Path) -> None:
                       f"**{row['verdict']}**")
         else:
             versus = "- | - | - | the reference" if arm == "base" else "- | - | - | base not evaluated yet"
-        dearer = ""
+        dearer = "- (base was made on another machine)" if row.get("hosts_differ") else ""
         if "extra_h" in row:
             rate = row["points_per_extra_h"]
             dearer = f"{row['extra_h']:+.1f}, " + (f"{rate:+.1f}" if rate is not None else "- (within a tenth)")
         lines.append(f"| `{arm}` | {ARMS[arm][0]} | {pct(row['mean'])} | {groups} | {versus} | {cost} | {dearer} |")
+    if arms:
+        lines += ["", "The machines that made each arm (hours compare only within one):", ""]
+        lines += [f"- `{arm}`: " + "; ".join(f"{what}: {host or 'not noted'}" for what, host in zip(
+            ("recording", "training"), making_hosts(arm, arms), strict=True)) for arm in arms if ARMS[arm][2] in arms]
     scored = [arm for arm, row in arms.items() if "tasks" in row]
     if scored:
         lines += ["", "Success by task (%):", "", "| task | " + " | ".join(f"`{a}`" for a in scored) + " |",

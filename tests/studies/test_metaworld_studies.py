@@ -46,6 +46,9 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     assert results["recording"]["tasks"]["reach-v3"]["episodes"] == 2
     assert results["crop"] == results["recording"]["crop"] == [80, 100, 320, 320]
     assert results["eval"] == {"episodes": 1, "max_steps": 4, "first_seed": 10_000, "groups": None}
+    from metaworld_multitask import host
+
+    assert results["hosts"] == {stage: host() for stage in ("record", "train/rt1", "train/act", "train/diffusion")}
     for name, settings in (("rt1", ["default"]), ("act", ["chunk", "ensemble"]), ("diffusion", ["n8", "n2"])):
         entry = results["policies"][name]
         assert list(entry["eval"]) == settings and len(entry["loss_curve"]) >= 1
@@ -120,6 +123,18 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
     recording = json.loads((tmp_path / "res3/results.json").read_text())["recording"]
     assert recording["tasks"]["reach-v3"]["episodes"] == 3 and recording["extends"]["episodes"] == {"reach-v3": 2}
     assert recording["tasks"]["reach-v3"]["seeds"][:2] == results["recording"]["tasks"]["reach-v3"]["seeds"]
+
+
+def test_the_host_says_what_an_hour_here_is_an_hour_of(monkeypatch):
+    import lerobot_rt1.cpu_features
+    from metaworld_multitask import host
+
+    cpu = {"model name": "AMD EPYC", "flags": "fpu sse avx2 avx512f avx512_bf16"}
+    monkeypatch.setattr(lerobot_rt1.cpu_features, "cpuinfo", cpu.get)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    assert host() == "AMD EPYC, 2 cores, avx2 avx512_bf16"
+    cpu.update({"model name": None, "flags": "fpu"})
+    assert host() == "unknown CPU, 2 cores, no avx2"
 
 
 def test_metaworld_scaling_stage_alone(tmp_path, monkeypatch, capsys):

@@ -53,13 +53,17 @@ def test_sign_test():
     assert sign_test(8, 2) == pytest.approx(2 * (1 + 10 + 45) / 1024)
 
 
+HOST = "AMD EPYC, 2 cores, avx2"
+
+
 def study_results(successes: dict[str, list[bool]], train_s: float = 7200.0, extends: bool = False,
-                  record_s: float = 2700.0) -> dict:
+                  record_s: float = 2700.0, hosts: dict | None = None) -> dict:
     recording = {"wall_s": record_s, **({"extends": {"wall_s": record_s}} if extends else {})}
     evals = {t: {"success": sum(s) / len(s), "episodes": len(s), "seeds": SEEDS[: len(s)], "successes": s,
                  "wall_s": 180.0} for t, s in successes.items()}
     return {"recording": recording, "wall_s": {"train": {"rt1": train_s}},
-            "policies": {"rt1": {"eval": {"default": evals}}}}
+            "policies": {"rt1": {"eval": {"default": evals}}},
+            "hosts": {"record": HOST, "train/rt1": HOST} if hosts is None else hosts}
 
 
 def write(results_dir: Path, arm: str, results: dict) -> None:
@@ -76,7 +80,8 @@ def test_arms_table_scores_each_arm_against_base(tmp_path):
     write(tmp_path, "noise", study_results({t: [False] * 10 + [True] * 10 for t in round2.SUBSET}))
     # history: +5 points beside a floor of 10: not resolved, however one-sided
     write(tmp_path, "history", study_results({t: [True] * 11 + [False] * 9 for t in round2.SUBSET}, extends=True))
-    write(tmp_path, "crop", study_results({t: [True] * 4 + [False] * 16 for t in round2.SUBSET}))  # -30 points
+    write(tmp_path, "crop", study_results({t: [True] * 4 + [False] * 16 for t in round2.SUBSET},  # -30 points,
+                                          hosts={"record": HOST, "train/rt1": f"{HOST} avx512_bf16"}))  # elsewhere
     write(tmp_path, "state", {"recording": {"wall_s": 5.0}, "wall_s": {"train": {}}, "policies": {}})  # recorded only
     table = round2.arms_table(tmp_path, floor=0.1)
     arms = table["arms"]
@@ -87,7 +92,9 @@ def test_arms_table_scores_each_arm_against_base(tmp_path):
     assert arms["history"]["p"] < 0.05 and arms["history"]["verdict"] == "no clear change"  # within the floor
     assert arms["history"]["cost"]["record_h"] == 0  # a copy of base's recording costs nothing
     assert arms["crop"]["verdict"] == "hurts" and arms["crop"]["groups"]["hard"] == pytest.approx(0.2)
-    assert arms["state"] == {"stage_done": "record", "cost": {"record_h": 5 / 3600, "train_h": 0.0, "eval_h": 0.0}}
+    assert arms["state"] == {"stage_done": "record", "cost": {"record_h": 5 / 3600, "train_h": 0.0, "eval_h": 0.0},
+                             "hosts": {}}
+    assert arms["crop"]["hosts_differ"] and "extra_h" not in arms["crop"]  # trained on another machine than base
     assert arms["shadows"]["cost"] == {"record_h": 1.5, "train_h": 2.0, "eval_h": 0.8}
     # to make: 0.75 h more than base's 2.75 (recording and training), so 20 points / 0.75 h
     assert arms["shadows"]["extra_h"] == pytest.approx(0.75)
@@ -103,6 +110,10 @@ def test_arms_table_scores_each_arm_against_base(tmp_path):
     assert "| 70.0 | 70.0 | 70.0 | 70.0 | +20.0 | 64 / 0 | 0.000 | **pays** | 1.5 / 2.0 / 0.8 | +0.8, +26.7 |" in md
     assert "| 0.0 / 2.0 / 0.8 | +0.0, - (within a tenth) |" in md  # history
     assert "| `state` |" in md and "record done" in md and "**hurts**" in md
+    assert "| 20.0 | 20.0 | 20.0 | 20.0 | -30.0 | 0 / 96 | 0.000 | **hurts** | 0.8 / 2.0 / 0.8 | - (base was made on " \
+           "another machine) |" in md
+    assert f"- `crop`: recording: {HOST}; training: {HOST} avx512_bf16\n" in md
+    assert f"- `state`: recording: {HOST}; training: not noted\n" in md  # (base's recording)
     assert "| assembly-v3 | 50.0 | 70.0 | 50.0 | 55.0 | 20.0 |" in md  # by task: base, shadows, noise, history, crop
     assert json.loads((tmp_path / "arms.json").read_text()) == json.loads(json.dumps(table))
 
