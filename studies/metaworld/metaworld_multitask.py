@@ -144,11 +144,13 @@ def note_host(out: Path, stage: str) -> None:
     path.write_text(json.dumps({**hosts, stage: host()}, indent=1))
 
 
-def add_hosts(results: dict, out: Path) -> None:
-    """Add to ``results["hosts"]`` the machines that did the work under ``out`` (``note_host``); what earlier
-    outputs did names no host, and none is claimed for it."""
+def add_host(results: dict, out: Path, stage: str) -> None:
+    """Say in ``results["hosts"]`` which machine did ``stage``'s work under ``out`` (``note_host``), once
+    ``results`` reports that work; outputs from before hosts were noted name none, and none is claimed."""
     path = out / "hosts.json"
-    results["hosts"] = {**results.get("hosts", {}), **(json.loads(path.read_text()) if path.exists() else {})}
+    noted = json.loads(path.read_text()).get(stage) if path.exists() else None
+    if noted:
+        results["hosts"] = {**results.get("hosts", {}), stage: noted}
 
 
 def trained_use_amp(checkpoint: Path) -> bool:
@@ -991,8 +993,9 @@ def study_identity(results: dict) -> dict:
     """What makes two results.json the same study: tasks, steps, batch size, seed, frames, evaluation
     protocol and each task's recording seeds."""
     seeds = {t: v.get("seeds") for t, v in results.get("recording", {}).get("tasks", {}).items()}
-    return {**{k: results.get(k) for k in ("tasks", "steps", "batch_size", "seed", "size", "crop", "eval")},
-            "recording seeds": seeds, "rt1_args": results.get("rt1_args") or []}
+    evaluation = {"groups": None, **results.get("eval", {})}  # (results written before --eval-groups: every task)
+    return {**{k: results.get(k) for k in ("tasks", "steps", "batch_size", "seed", "size", "crop")},
+            "eval": evaluation, "recording seeds": seeds, "rt1_args": results.get("rt1_args") or []}
 
 
 def keep_reported(results: dict, previous: dict) -> None:
@@ -1151,7 +1154,7 @@ def main() -> None:
                "policies": {},
                "wall_s": {"record": recording["wall_s"], "train": {}, "eval": {}}}
     keep_reported(results, previous_results(args.results, results))
-    add_hosts(results, args.out)
+    add_host(results, args.out, "record")
     write_results(results, args.results)
     if args.until == "record":
         return
@@ -1169,7 +1172,7 @@ def main() -> None:
         else:
             continue
         results["wall_s"]["train"][name] = round(wall, 1)
-        add_hosts(results, args.out)
+        add_host(results, args.out, f"train/{name}")
         reported = results["policies"].get(name, {}).get("eval", {})  # kept until evaluated again below
         curve = [(s, loss) for s, loss in training_losses(args.out / name, min(25, args.steps)) if s <= args.steps]
         results["policies"][name] = {"label": POLICIES[name]["label"], "train_wall_s": round(wall, 1),

@@ -126,8 +126,9 @@ def test_metaworld_multitask_smoke(tmp_path, monkeypatch, capsys):
 
 
 def test_the_host_says_what_an_hour_here_is_an_hour_of(monkeypatch):
-    import lerobot_rt1.cpu_features
     from metaworld_multitask import host
+
+    import lerobot_rt1.cpu_features
 
     cpu = {"model name": "AMD EPYC", "flags": "fpu sse avx2 avx512f avx512_bf16"}
     monkeypatch.setattr(lerobot_rt1.cpu_features, "cpuinfo", cpu.get)
@@ -135,6 +136,20 @@ def test_the_host_says_what_an_hour_here_is_an_hour_of(monkeypatch):
     assert host() == "AMD EPYC, 2 cores, avx2 avx512_bf16"
     cpu.update({"model name": None, "flags": "fpu"})
     assert host() == "unknown CPU, 2 cores, no avx2"
+
+
+def test_results_written_before_eval_groups_report_the_same_study(tmp_path):
+    # a study's committed results.json from before --eval-groups (every task evaluated) is kept by a new
+    # run of the same command, e.g. one recording again on a machine without the cache
+    from metaworld_multitask import previous_results
+
+    now = {"tasks": ["reach-v3"], "steps": 2, "batch_size": 2, "seed": 1, "size": 64, "crop": None,
+           "eval": {"episodes": 1, "max_steps": 4, "first_seed": 10_000, "groups": None},
+           "recording": {"tasks": {"reach-v3": {"seeds": [0, 1]}}}, "rt1_args": []}
+    older = {**now, "eval": {"episodes": 1, "max_steps": 4, "first_seed": 10_000}, "policies": {"rt1": {}}}
+    (tmp_path / "results.json").write_text(json.dumps(older))
+    assert previous_results(tmp_path, now) == older
+    assert previous_results(tmp_path, {**now, "eval": {**now["eval"], "groups": ["hard"]}}) == {}
 
 
 def test_metaworld_scaling_stage_alone(tmp_path, monkeypatch, capsys):
