@@ -22,8 +22,8 @@ all fifty tasks with the recipe (``recipe``: base's flags with those of every ar
 "RT-1 + state"), trained longer under a cosine learning rate, evaluated as published (10 unseen seeds a task),
 then the checks (paraphrases, language swaps, seen vs unseen seeds, the held-out fit and the demonstrations'
 own configurations), then the hard and very-hard groups on 20 seeds into a folder of their own. With round
-1's recording settings it trains on a copy of the MT50 recording (``MT50_RECORDING``) instead of recording
-again.
+1's recording settings it trains on a copy of the MT50 recording (``MT50_RECORDING``) when that is there;
+otherwise it records its own, the first 25 tasks in a stage of their own.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from pathlib import Path
 from lerobot.envs.metaworld import DIFFICULTY_TO_TASKS
 
 sys.path.insert(0, str(Path(__file__).parent))
-from metaworld_multitask import EXAMPLES, REPO, study_parser  # noqa: E402
+from metaworld_multitask import EXAMPLES, REPO, TASK_SETS, study_parser  # noqa: E402
 from paired import paired_episodes, sign_test  # noqa: E402
 
 sys.path.insert(0, str(EXAMPLES))
@@ -79,6 +79,7 @@ RECORDING_OPTIONS = {"--render", "--record-noise", "--record-noise-hold", "--cro
 MT50_RECORDING = Path.home() / ".cache/lerobot_rt1/mt50/dataset"  # round 1's protocol (`--render flat`), finished
 FULL_STEPS = 60_000
 FULL_STAGES = ["record", "train", "eval", "checks", "hard_20_seeds"]
+FIRST_TASKS = 25  # the full run's own recording: its first 25 tasks a stage of their own (~1.8 h flat here)
 PARAPHRASES = ["drawer-open-v3=pull the drawer out", "button-press-topdown-v3=push the button down from above",
                "window-close-v3=slide the window shut"]  # round 1's run 2
 
@@ -143,17 +144,33 @@ def recipe(table: dict) -> tuple[list[str], list[str]] | str:
     return [token for tokens in flags.values() for token in tokens], paying
 
 
+def copies_mt50_recording(flags: list[str], mt50_recording: Path | None = None) -> bool:
+    """Whether the full run with the recipe ``flags`` trains on a copy of the finished MT50 recording
+    (``MT50_RECORDING``): its recording settings are base's, and that recording is there."""
+    mt50_recording = mt50_recording or MT50_RECORDING
+    return {k: v for k, v in options(flags).items() if k in RECORDING_OPTIONS} == {
+        k: v for k, v in options(ARMS["base"][1]).items() if k in RECORDING_OPTIONS} and (
+        mt50_recording / "recording_summary.json").exists()
+
+
+def first_tasks_command(flags: list[str], cache: Path) -> list[str]:
+    """``metaworld_multitask.py``'s arguments that record the first ``FIRST_TASKS`` of the fifty tasks with the
+    recipe ``flags``, in a stage before the full run's own recording, which starts from a copy of it and
+    records the rest (so that neither takes more than ~2.5 h). Its results stay in the cache."""
+    out = cache / "full_first_tasks"
+    return ["--tasks", *TASK_SETS["mt50"][:FIRST_TASKS], "--out", str(out), "--results", str(out / "results"),
+            *SHARED, *flags, "--act-check", "", "--steps", "1", "--until", "record"]
+
+
 def full_command(flags: list[str], cache: Path, results: Path, stage: str, steps: int,
-                 mt50_recording: Path = MT50_RECORDING, leg_end: int | None = None) -> list[str]:
+                 mt50_recording: Path | None = None, leg_end: int | None = None) -> list[str]:
     """``metaworld_multitask.py``'s arguments for one stage of the full run with the recipe ``flags``: all fifty
     tasks, ``steps`` steps under a cosine learning rate (1000 warm-up steps, down to 0.1x over the whole run;
     a training leg stops at ``leg_end``), 10 unseen seeds a task; the stage ``hard_20_seeds`` evaluates the
-    hard and very-hard groups on 20 into ``results``/full_hard_20_seeds. A recipe with base's recording
-    settings trains on a copy of ``mt50_recording`` when it is finished."""
-    same_recording = {k: v for k, v in options(flags).items() if k in RECORDING_OPTIONS} == {
-        k: v for k, v in options(ARMS["base"][1]).items() if k in RECORDING_OPTIONS}
-    extend = (["--extend-recording", str(mt50_recording)]
-              if same_recording and (mt50_recording / "recording_summary.json").exists() else [])
+    hard and very-hard groups on 20 into ``results``/full_hard_20_seeds. The recording is a copy of the
+    finished MT50 recording (``copies_mt50_recording``), or its own, from a copy of ``first_tasks_command``'s."""
+    extend = ["--extend-recording", str(mt50_recording or MT50_RECORDING) if copies_mt50_recording(
+        flags, mt50_recording) else str(cache / "full_first_tasks/dataset")]
     schedule = [f"--rt1-arg=--policy.{field}={value}" for field, value in (
         ("optimizer_schedule", "cosine"), ("scheduler_warmup_steps", 1000), ("scheduler_decay_steps", steps),
         ("scheduler_final_lr_ratio", 0.1))]
@@ -427,6 +444,8 @@ def main() -> None:
         print(table["full"]["waits"], flush=True)
         return
     flags, total = table["full"]["flags"], args.full_steps
+    if not copies_mt50_recording(flags):
+        run_stage(first_tasks_command(flags, args.cache), args.cache / "full" / "record_first_tasks", args.print_only)
     for stage in FULL_STAGES:
         for end in legs(total, leg_steps(flags)) if stage == "train" else [total]:
             name = stage if end == total else f"{stage}_{end}"

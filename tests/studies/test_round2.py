@@ -192,10 +192,16 @@ def test_the_full_runs_stages(tmp_path):
     # the recipe's own recording: recorded anew; a config change adds to the schedule's
     shadows = study_parser().parse_args(round2.full_command(["--render", "shadows", "--rt1-arg=--policy.n_obs_steps=4"],
                                                             tmp_path / "c", tmp_path / "r", "record", 100, mt50))
-    assert shadows.extend_recording is None and shadows.rt1_args[0] == "--policy.n_obs_steps=4"
+    assert shadows.rt1_args[0] == "--policy.n_obs_steps=4"
     missing = study_parser().parse_args(round2.full_command(["--render", "flat"], tmp_path / "c", tmp_path / "r",
                                                             "record", 100, tmp_path / "gone"))
-    assert missing.extend_recording is None  # (no finished MT50 recording here: record it)
+    assert missing.extend_recording == tmp_path / "c/full_first_tasks/dataset"  # (no MT50 recording here: its own)
+    assert shadows.extend_recording == tmp_path / "c/full_first_tasks/dataset"
+    # its own recording starts from the first 25 tasks, recorded in a stage of their own (each under 2.5 h)
+    first = study_parser().parse_args(round2.first_tasks_command(["--render", "shadows"], tmp_path / "c"))
+    assert first.tasks == round2.TASK_SETS["mt50"][:25] and first.until == "record" and first.act_check == ""
+    assert first.out == tmp_path / "c/full_first_tasks" and first.results == tmp_path / "c/full_first_tasks/results"
+    assert (first.render, first.episodes, first.record_max_steps, first.size) == ("shadows", 50, 500, 96)
 
 
 def test_print_only_goes_on_to_the_full_run_once_the_arms_are_scored(tmp_path, monkeypatch, capsys):
@@ -204,11 +210,20 @@ def test_print_only_goes_on_to_the_full_run_once_the_arms_are_scored(tmp_path, m
         write(tmp_path / "r", arm, study_results({t: half for t in round2.SUBSET}))
     monkeypatch.setattr(sys, "argv", ["round2.py", "--print-only", f"--cache={tmp_path / 'c'}",
                                       f"--results={tmp_path / 'r'}", "--full-steps=500"])
+    monkeypatch.setattr(round2, "MT50_RECORDING", tmp_path / "mt50")  # finished: the full run copies it
+    (tmp_path / "mt50").mkdir()
+    (tmp_path / "mt50/recording_summary.json").write_text("{}")
     round2.main()
     lines = capsys.readouterr().out.splitlines()
     assert lines[3 * 6 + 1] == "size128 runs once crop pays (crop: no clear change)"
     full = lines[3 * 6 + 2:]
     assert len(full) == 5 and all("--tasks mt50" in line and "--steps 500" in line for line in full)
+    assert all(f"--extend-recording {tmp_path / 'mt50'} " in line for line in full)
+    (tmp_path / "mt50/recording_summary.json").unlink()  # not there: first its first 25 tasks, then the rest
+    round2.main()
+    full = capsys.readouterr().out.splitlines()[3 * 6 + 2:]
+    assert len(full) == 6 and "--tasks button-press-v3 " in full[0] and full[0].endswith("--until record")
+    assert all(f"--extend-recording {tmp_path / 'c/full_first_tasks/dataset'} " in line for line in full[1:])
     assert not (tmp_path / "c").exists() and not (tmp_path / "r/arms.md").exists()
     table = round2.with_full(round2.arms_table(tmp_path / "r", 0.05), 500)
     assert table["full"] == {"flags": ["--render", "flat"], "arms": [], "steps": 500}
@@ -239,10 +254,12 @@ def test_training_runs_in_legs_that_keep_a_stage_under_two_and_a_half_hours(tmp_
         write(tmp_path / "r", arm, study_results({t: [True] * 10 + [False] * 10 for t in round2.SUBSET}))
     monkeypatch.setattr(sys, "argv", ["round2.py", "--print-only", f"--cache={tmp_path / 'c'}",
                                       f"--results={tmp_path / 'r'}"])
+    monkeypatch.setattr(round2, "MT50_RECORDING", tmp_path / "gone")
     round2.main()
     full = capsys.readouterr().out.splitlines()[3 * 6 + 2:]
-    assert [line.split("--until ")[1] for line in full] == ["record", *["train"] * 6, "eval", "checks", "eval"]
-    assert [line.split("--steps ")[1].split()[0] for line in full[1:8]] == [
+    assert [line.split("--until ")[1] for line in full] == ["record", "record", *["train"] * 6, "eval", "checks",
+                                                            "eval"]  # (its own recording: the first tasks first)
+    assert [line.split("--steps ")[1].split()[0] for line in full[2:9]] == [
         "10000", "20000", "30000", "40000", "50000", "60000", "60000"]
 
 
