@@ -229,6 +229,8 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
             raise SystemExit(f"{ERROR}{out} is trained to {done} steps and holds no finished {steps}-step schedule "
                              f"(its checkpoint and wall): ask for {done} steps or choose another --out")
         return wall
+    out.parent.mkdir(parents=True, exist_ok=True)
+    note_host(out.parent, f"train/{out.name}")  # from here on this machine trains
     # the start of the current leg and the training time of the legs before it, so that a pause between
     # legs is never counted as training
     started = out.parent / f"{out.name}_train_started.json"
@@ -242,7 +244,6 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
             saved = (out / "checkpoints/last/training_state/training_step.json").resolve().stat().st_mtime
             previous = leg_start.get("before", 0.0) + max(0.0, saved - leg_start["time"])
         started.write_text(json.dumps({"time": time.time(), "before": previous}))
-        note_host(out.parent, f"train/{out.name}")
         leg = out.parent / leg_log_name(out, done)
         config = out / "checkpoints/last/pretrained_model/train_config.json"
         wall = previous + cli("lerobot-train", f"--config_path={config}", "--resume=true", f"--steps={steps}",
@@ -261,7 +262,6 @@ def train(policy: str, dataset: Path, out: Path, steps: int, batch_size: int, se
             f"--save_freq={save_freq}", f"--output_dir={out}", f"--seed={seed}", f"--log_freq={min(25, steps)}", *extra]
     out.parent.mkdir(parents=True, exist_ok=True)
     started.write_text(json.dumps({"time": time.time()}))
-    note_host(out.parent, f"train/{out.name}")
     wall = cli("lerobot-train", *args, log=log, echo=True)
     (out / "wall_s.json").write_text(json.dumps({"wall_s": wall}))
     record_schedule(out, steps, wall)
